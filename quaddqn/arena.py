@@ -1,0 +1,498 @@
+"""Arena files: the TOML schema, loading with validation, built-in lookup, per-episode layouts.
+
+An arena file (format documented in ``arenas/README.md``) holds outer bounds, obstacles shared by
+every zone, and zones: isolated training grounds, each with its own obstacles, start, goal(s),
+checkpoints and randomisation ranges. Loading checks every key and raises
+:class:`~quaddqn.errors.QuaddqnError` naming the file and the key path, e.g.
+``wobbles.toml: zones.D.cylinders[3].radius: must be > 0, got -1``.
+
+:func:`sample_episode` turns a zone into one concrete :class:`Episode` (a
+:class:`~quaddqn.scene.Scene` plus start, goal and checkpoints), drawing every random number from
+the caller's ``numpy.random.Generator``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quaddqn.errors import QuaddqnError, where
+from quaddqn.scene import KIND_BOX, KIND_CYLINDER, Scene, distance_to_obstacles
+
+#: Clearance (m) that a start, goal or checkpoint keeps from every obstacle: the default
+#: drone's collision radius, so that no episode starts in contact.
+POINT_CLEARANCE_M = 0.25
+#: Cap on obstacles in one zone: beyond it a file is almost surely a mistake.
+MAX_OBSTACLES = 5000
+#: Tries to draw a randomised layout whose start and goal keep their clearance.
+MAX_LAYOUT_TRIES = 100
+
+
+@dataclass(frozen=True)
+class Randomize:
+    """Per-episode randomisation ranges of a zone; each draw is uniform in ``[-r, r]``."""
+
+    obstacle_xy_m: float = 0.0
+    start_xy_m: tuple[float, float] = (0.0, 0.0)
+    start_yaw_deg: float = 0.0
+    goal_xy_m: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Zone:
+    """One training ground of an arena, as loaded (nominal positions, before randomisation).
+
+    ``goals`` is ``(k, 3)``; empty for an avoid-only zone (no goal: the paper's primitive
+    training). ``checkpoints`` is ``(c, 4)``: position (m) and radius (m), in route order.
+    ``movable_boxes``/``movable_cylinders`` mark which obstacles ``obstacle_xy_m`` may shift.
+    """
+
+    name: str
+    description: str
+    scene: Scene
+    movable_boxes: np.ndarray
+    movable_cylinders: np.ndarray
+    start: np.ndarray
+    start_yaw_rad: float
+    goals: np.ndarray
+    goal_radius_m: float
+    checkpoints: np.ndarray
+    randomize: Randomize
+
+    @property
+    def has_goal(self) -> bool:
+        """Whether the zone has a goal (otherwise it is avoid-only)."""
+        return len(self.goals) > 0
+
+
+@dataclass(frozen=True)
+class Arena:
+    """A loaded arena file: zones by name, and where it came from."""
+
+    name: str
+    source: str
+    description: str
+    bounds: np.ndarray
+    zones: dict[str, Zone]
+    default_zone: str
+
+    def zone(self, name: str | None = None) -> Zone:
+        """The zone called ``name`` (the default zone for ``None``); unknown names are an error."""
+        key = self.default_zone if name is None else name
+        if key not in self.zones:
+            have = ", ".join(self.zones)
+            raise where(self.source, "zones", f"unknown zone {key!r} (this arena has: {have})")
+        return self.zones[key]
+
+    def zone_names(self, spec: str | None) -> list[str]:
+        """Zones named by a CLI spec: ``None`` (default), ``"D"``, ``"A,B"`` or ``"all"``."""
+        if spec is None:
+            return [self.default_zone]
+        if spec.strip().lower() == "all":
+            return list(self.zones)
+        names = [part.strip() for part in spec.split(",") if part.strip()]
+        if not names:
+            raise where(self.source, "zones", f"empty zone list {spec!r}")
+        for name in names:
+            self.zone(name)
+        return names
+
+
+@dataclass
+class Episode:
+    """One concrete layout: the scene, start pose, goal (``None`` if avoid-only), checkpoints."""
+
+    zone: str
+    scene: Scene
+    start: np.ndarray
+    start_yaw_rad: float
+    goal: np.ndarray | None
+    goal_radius_m: float
+    checkpoints: np.ndarray
+
+
+# --------------------------------------------------------------------------- lookup
+
+
+def builtin_dir() -> Path:
+    """The folder of the built-in arena files inside the installed package."""
+    return Path(str(resources.files("quaddqn") / "arenas"))
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in arenas (file stems)."""
+    return sorted(p.stem for p in builtin_dir().glob("*.toml"))
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    """A built-in arena's file by name, or a user's file by path."""
+    text = str(name_or_path)
+    candidate = builtin_dir() / f"{text}.toml"
+    if "/" not in text and not text.endswith(".toml") and candidate.is_file():
+        return candidate
+    path = Path(text)
+    if path.is_file():
+        return path
+    have = ", ".join(builtin_names())
+    raise QuaddqnError(f"{text}: no such arena file or built-in arena (built-in: {have})")
+
+
+def load(name_or_path: str | Path) -> Arena:
+    """Load and validate an arena by built-in name or path."""
+    path = resolve(name_or_path)
+    source = path.name
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise QuaddqnError(f"{source}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise QuaddqnError(f"{source}: cannot read: {exc}") from None
+    return parse(raw, source=source, default_name=path.stem)
+
+
+# --------------------------------------------------------------------------- validation
+
+
+class _Reader:
+    """Typed access to one TOML table, naming the key path in every error."""
+
+    def __init__(self, table: Any, source: str, path: str) -> None:
+        self.source, self.path = source, path
+        if not isinstance(table, dict):
+            raise self.error("", f"must be a table, got {_kind(table)}")
+        self.table = table
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def error(self, name: str, message: str) -> QuaddqnError:
+        return where(self.source, self.key(name) if name else self.path, message)
+
+    def has(self, name: str) -> bool:
+        return name in self.table
+
+    def raw(self, name: str, default: Any = ...) -> Any:
+        self.used.add(name)
+        if name not in self.table:
+            if default is ...:
+                raise self.error(name, "is required")
+            return default
+        return self.table[name]
+
+    def number(self, name: str, default: Any = ..., minimum: float | None = None,
+               strict: bool = False) -> float:
+        value = self.raw(name, default)
+        return _number(value, self.source, self.key(name), minimum, strict)
+
+    def vector(self, name: str, length: int, default: Any = ...) -> np.ndarray:
+        value = self.raw(name, default)
+        return _vector(value, length, self.source, self.key(name))
+
+    def text(self, name: str, default: Any = ...) -> str:
+        value = self.raw(name, default)
+        if not isinstance(value, str):
+            raise self.error(name, f"must be a string, got {_kind(value)}")
+        return value
+
+    def boolean(self, name: str, default: Any = ...) -> bool:
+        value = self.raw(name, default)
+        if not isinstance(value, bool):
+            raise self.error(name, f"must be true or false, got {_kind(value)}")
+        return value
+
+    def tables(self, name: str) -> list[_Reader]:
+        value = self.raw(name, [])
+        if not isinstance(value, list):
+            raise self.error(name, f"must be an array of tables, got {_kind(value)}")
+        if len(value) > MAX_OBSTACLES:
+            raise self.error(name, f"has {len(value)} entries; at most {MAX_OBSTACLES}")
+        return [_Reader(item, self.source, f"{self.key(name)}[{i}]") for i, item in enumerate(value)]
+
+    def sub(self, name: str) -> _Reader | None:
+        if name not in self.table:
+            self.used.add(name)
+            return None
+        return _Reader(self.raw(name), self.source, self.key(name))
+
+    def done(self) -> None:
+        unknown = sorted(set(self.table) - self.used)
+        if unknown:
+            raise self.error(unknown[0], "unknown key")
+
+
+def _kind(value: Any) -> str:
+    names = {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
+             list: "an array", dict: "a table"}
+    return names.get(type(value), type(value).__name__)
+
+
+def _number(value: Any, source: str, key: str, minimum: float | None = None,
+            strict: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise where(source, key, f"must be a number, got {_kind(value)}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise where(source, key, f"must be finite, got {value}")
+    if minimum is not None:
+        if strict and not number > minimum:
+            raise where(source, key, f"must be > {minimum:g}, got {value}")
+        if not strict and number < minimum:
+            raise where(source, key, f"must be >= {minimum:g}, got {value}")
+    return number
+
+
+def _vector(value: Any, length: int, source: str, key: str) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != length:
+        got = f"{len(value)} items" if isinstance(value, list) else _kind(value)
+        raise where(source, key, f"must be an array of {length} numbers, got {got}")
+    return np.array([_number(v, source, f"{key}[{i}]") for i, v in enumerate(value)])
+
+
+def _bounds(reader: _Reader) -> np.ndarray:
+    lo, hi = reader.vector("min", 3), reader.vector("max", 3)
+    reader.done()
+    for axis, name in enumerate("xyz"):
+        if not hi[axis] > lo[axis]:
+            raise reader.error("max", f"{name} must be > min {name} {lo[axis]:g}, got {hi[axis]:g}")
+    return np.stack([lo, hi])
+
+
+def _motion(reader: _Reader | None) -> tuple[np.ndarray, float, float, float] | None:
+    if reader is None:
+        return None
+    axis = reader.vector("axis", 3)
+    norm = float(np.linalg.norm(axis))
+    if not norm > 0:
+        raise reader.error("axis", "must not be the zero vector")
+    amplitude = reader.number("amplitude", minimum=0.0)
+    period = reader.number("period", minimum=0.0, strict=True)
+    phase = math.radians(reader.number("phase_deg", 0.0))
+    reader.done()
+    return axis / norm, amplitude, period, phase
+
+
+def _box(reader: _Reader) -> tuple[list[float], bool, Any]:
+    center = reader.vector("center", 3)
+    size = reader.vector("size", 3)
+    for i, name in enumerate("xyz"):
+        if not size[i] > 0:
+            raise where(reader.source, f"{reader.key('size')}[{i}]",
+                        f"{name} size must be > 0, got {size[i]:g}")
+    yaw = math.radians(reader.number("yaw_deg", 0.0))
+    movable = not reader.boolean("fixed", False)
+    motion = _motion(reader.sub("motion"))
+    reader.done()
+    return [*center, *(size / 2.0), yaw], movable, motion
+
+
+def _cylinder(reader: _Reader) -> tuple[list[float], bool, Any]:
+    center = reader.vector("center", 2)
+    radius = reader.number("radius", minimum=0.0, strict=True)
+    bottom = reader.number("bottom", 0.0)
+    top = reader.number("top")
+    if not top > bottom:
+        raise reader.error("top", f"must be > bottom {bottom:g}, got {top:g}")
+    movable = not reader.boolean("fixed", False)
+    motion = _motion(reader.sub("motion"))
+    reader.done()
+    return [center[0], center[1], radius, bottom, top], movable, motion
+
+
+def _obstacles(reader: _Reader) -> tuple[list, list, list, list, list]:
+    """Boxes, cylinders, their movable flags, and movers (kind, index, motion) of a table."""
+    boxes, box_movable, cylinders, cyl_movable, movers = [], [], [], [], []
+    for item in reader.tables("boxes"):
+        row, movable, motion = _box(item)
+        if motion is not None:
+            movers.append((KIND_BOX, len(boxes), motion))
+        boxes.append(row)
+        box_movable.append(movable)
+    for item in reader.tables("cylinders"):
+        row, movable, motion = _cylinder(item)
+        if motion is not None:
+            movers.append((KIND_CYLINDER, len(cylinders), motion))
+        cylinders.append(row)
+        cyl_movable.append(movable)
+    return boxes, box_movable, cylinders, cyl_movable, movers
+
+
+def _randomize(reader: _Reader | None) -> Randomize:
+    if reader is None:
+        return Randomize()
+
+    def pair(name: str) -> tuple[float, float]:
+        values = reader.vector(name, 2, [0.0, 0.0])
+        for i, v in enumerate(values):
+            if v < 0:
+                raise where(reader.source, f"{reader.key(name)}[{i}]", f"must be >= 0, got {v:g}")
+        return float(values[0]), float(values[1])
+
+    result = Randomize(
+        obstacle_xy_m=reader.number("obstacle_xy_m", 0.0, minimum=0.0),
+        start_xy_m=pair("start_xy_m"),
+        start_yaw_deg=reader.number("start_yaw_deg", 0.0, minimum=0.0),
+        goal_xy_m=pair("goal_xy_m"),
+    )
+    reader.done()
+    return result
+
+
+def _check_point(reader: _Reader, key: str, point: np.ndarray, scene: Scene) -> None:
+    lo, hi = scene.bounds
+    if np.any(point <= lo) or np.any(point >= hi):
+        raise reader.error(key, f"{_fmt(point)} is outside the bounds {_fmt(lo)}..{_fmt(hi)}")
+    inside_margin = np.any(point - lo < POINT_CLEARANCE_M) or np.any(hi - point < POINT_CLEARANCE_M)
+    if inside_margin:
+        raise reader.error(key, f"{_fmt(point)} is within {POINT_CLEARANCE_M} m of the bounds")
+    clearance = distance_to_obstacles(scene, point)
+    if clearance < POINT_CLEARANCE_M:
+        raise reader.error(
+            key, f"{_fmt(point)} is inside or within {POINT_CLEARANCE_M} m of an obstacle"
+        )
+
+
+def _fmt(point: np.ndarray) -> str:
+    return "(" + ", ".join(f"{v:g}" for v in point) + ")"
+
+
+def _zone(reader: _Reader, name: str, arena_bounds: np.ndarray, shared: tuple) -> Zone:
+    description = reader.text("description", "")
+    sub = reader.sub("bounds")
+    bounds = arena_bounds if sub is None else _bounds(sub)
+    boxes, box_movable, cylinders, cyl_movable, movers = _obstacles(reader)
+    s_boxes, s_box_movable, s_cylinders, s_cyl_movable, s_movers = shared
+    # Shared obstacles come first; offset the zone's own movers' indices past them.
+    movers = list(s_movers) + [
+        (kind, index + (len(s_boxes) if kind == KIND_BOX else len(s_cylinders)), motion)
+        for kind, index, motion in movers
+    ]
+    boxes, cylinders = s_boxes + boxes, s_cylinders + cylinders
+    mover_rows = [[kind, index, *axis, amp, period, phase]
+                  for kind, index, (axis, amp, period, phase) in movers]
+    scene = Scene(bounds, np.array(boxes).reshape(-1, 7), np.array(cylinders).reshape(-1, 5),
+                  np.array(mover_rows).reshape(-1, 8))
+
+    start = reader.vector("start", 3)
+    start_yaw = math.radians(reader.number("start_yaw_deg", 0.0))
+    if reader.has("goal") and reader.has("goals"):
+        raise reader.error("goals", "give either goal or goals, not both")
+    if reader.has("goal"):
+        goals = reader.vector("goal", 3)[None, :]
+    else:
+        items = reader.raw("goals", [])
+        if not isinstance(items, list):
+            raise reader.error("goals", f"must be an array of [x, y, z], got {_kind(items)}")
+        goals = np.array([_vector(g, 3, reader.source, f"{reader.key('goals')}[{i}]")
+                          for i, g in enumerate(items)]).reshape(-1, 3)
+    goal_radius = reader.number("goal_radius_m", 1.5, minimum=0.0, strict=True)
+    checkpoints = []
+    for item in reader.tables("checkpoints"):
+        position = item.vector("position", 3)
+        radius = item.number("radius_m", minimum=0.0, strict=True)
+        item.done()
+        _check_point(item, "position", position, scene)
+        checkpoints.append([*position, radius])
+    randomize = _randomize(reader.sub("randomize"))
+    reader.done()
+
+    for i, box in enumerate(boxes):
+        _check_inside(reader, f"boxes[{i}]", np.array(box[:3]), bounds)
+    for i, cyl in enumerate(cylinders):
+        _check_inside(reader, f"cylinders[{i}]", np.array([cyl[0], cyl[1], bounds[0, 2] + 0.0]),
+                      bounds, check_z=False)
+    _check_point(reader, "start", start, scene)
+    for i, goal in enumerate(goals):
+        _check_point(reader, "goal" if reader.has("goal") else f"goals[{i}]", goal, scene)
+    return Zone(
+        name=name, description=description, scene=scene,
+        movable_boxes=np.array(s_box_movable + box_movable, dtype=bool),
+        movable_cylinders=np.array(s_cyl_movable + cyl_movable, dtype=bool),
+        start=start, start_yaw_rad=start_yaw, goals=goals, goal_radius_m=goal_radius,
+        checkpoints=np.array(checkpoints).reshape(-1, 4), randomize=randomize,
+    )
+
+
+def _check_inside(reader: _Reader, key: str, center: np.ndarray, bounds: np.ndarray,
+                  check_z: bool = True) -> None:
+    axes = 3 if check_z else 2
+    if np.any(center[:axes] < bounds[0, :axes]) or np.any(center[:axes] > bounds[1, :axes]):
+        raise reader.error(key, f"centre {_fmt(center[:axes])} is outside the zone's bounds")
+
+
+def parse(raw: dict, source: str, default_name: str = "arena") -> Arena:
+    """Validate a parsed TOML document and build the :class:`Arena`."""
+    top = _Reader(raw, source, "")
+    name = top.text("name", default_name)
+    description = top.text("description", "")
+    bounds_reader = top.sub("bounds")
+    if bounds_reader is None:
+        raise top.error("bounds", "is required")
+    bounds = _bounds(bounds_reader)
+    shared = _obstacles(top)
+    zones_raw = top.raw("zones")
+    if not isinstance(zones_raw, dict) or not zones_raw:
+        raise top.error("zones", "must be a table with at least one zone")
+    zones = {}
+    for zone_name in zones_raw:
+        if not zone_name.replace("_", "").replace("-", "").isalnum():
+            raise top.error(f"zones.{zone_name}", "zone names use letters, digits, - and _")
+        reader = _Reader(zones_raw[zone_name], source, f"zones.{zone_name}")
+        zones[zone_name] = _zone(reader, zone_name, bounds, shared)
+    default_zone = top.text("default_zone", next(iter(zones)))
+    if default_zone not in zones:
+        raise top.error("default_zone", f"names no zone: {default_zone!r}")
+    top.done()
+    return Arena(name=name, source=source, description=description, bounds=bounds,
+                 zones=zones, default_zone=default_zone)
+
+
+# --------------------------------------------------------------------------- layouts
+
+
+def sample_episode(zone: Zone, rng: np.random.Generator) -> Episode:
+    """Draw one layout of ``zone``: shifted obstacles, start pose and goal, within its ranges.
+
+    Layouts whose start, goal or checkpoints lose their clearance are redrawn (at most
+    :data:`MAX_LAYOUT_TRIES` times, then the nominal layout is used).
+    """
+    r = zone.randomize
+    for _ in range(MAX_LAYOUT_TRIES):
+        boxes = zone.scene.boxes.copy()
+        cylinders = zone.scene.cylinders.copy()
+        if r.obstacle_xy_m > 0:
+            boxes[:, 0:2] += _uniform(rng, r.obstacle_xy_m, (len(boxes), 2)) * zone.movable_boxes[:, None]
+            cylinders[:, 0:2] += (_uniform(rng, r.obstacle_xy_m, (len(cylinders), 2))
+                                  * zone.movable_cylinders[:, None])
+        scene = Scene(zone.scene.bounds, boxes, cylinders, zone.scene.movers)
+        start = zone.start.copy()
+        start[:2] += _uniform(rng, np.array(r.start_xy_m), (2,))
+        yaw = zone.start_yaw_rad + math.radians(float(_uniform(rng, r.start_yaw_deg, ())))
+        goal = None
+        if zone.has_goal:
+            goal = zone.goals[rng.integers(len(zone.goals))].copy()
+            goal[:2] += _uniform(rng, np.array(r.goal_xy_m), (2,))
+        points = [start] + ([goal] if goal is not None else []) + list(zone.checkpoints[:, :3])
+        if all(_clear(scene, p) for p in points):
+            break
+    else:
+        scene, start, yaw = zone.scene, zone.start.copy(), zone.start_yaw_rad
+        goal = zone.goals[0].copy() if zone.has_goal else None
+    return Episode(zone=zone.name, scene=scene, start=start, start_yaw_rad=yaw, goal=goal,
+                   goal_radius_m=zone.goal_radius_m, checkpoints=zone.checkpoints.copy())
+
+
+def _uniform(rng: np.random.Generator, half_range: Any, shape: tuple) -> np.ndarray:
+    return rng.uniform(-1.0, 1.0, size=shape) * half_range
+
+
+def _clear(scene: Scene, point: np.ndarray) -> bool:
+    lo, hi = scene.bounds
+    inside = np.all(point - lo >= POINT_CLEARANCE_M) and np.all(hi - point >= POINT_CLEARANCE_M)
+    return bool(inside) and distance_to_obstacles(scene, point) >= POINT_CLEARANCE_M

@@ -1,0 +1,141 @@
+"""The ``quaddqn`` command line: a thin click layer over plain functions that tests call.
+
+Every error a user can cause is a :class:`~quaddqn.errors.QuaddqnError`; it is printed as one
+line on stderr and the process exits with code 2, never with a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from quaddqn.errors import QuaddqnError
+
+EXIT_USAGE = 2
+EXIT_NOT_BUILT = 3
+
+
+class _Group(click.Group):
+    """A click group that turns project errors into one line on stderr and exit code 2."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except QuaddqnError as exc:
+            click.echo(f"quaddqn: error: {exc}", err=True)
+            ctx.exit(EXIT_USAGE)
+
+
+def _not_built(what: str) -> None:
+    click.echo(f"quaddqn: {what} is not built yet", err=True)
+    sys.exit(EXIT_NOT_BUILT)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="quaddqn")
+def main() -> None:
+    """Train a quadcopter to fly through cluttered arenas from its depth camera (Double DQN)."""
+
+
+# ---------------------------------------------------------------- learning jobs
+
+
+@main.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
+def train() -> None:
+    """Train a Double DQN agent on an arena zone (not built yet)."""
+    _not_built("train")
+
+
+@main.command(name="eval", context_settings={"ignore_unknown_options": True,
+                                             "allow_extra_args": True})
+def evaluate() -> None:
+    """Evaluate a checkpoint or a baseline policy (not built yet)."""
+    _not_built("eval")
+
+
+@main.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
+def replay() -> None:
+    """Render an episode of a checkpoint or policy to GIF/MP4 (not built yet)."""
+    _not_built("replay")
+
+
+@main.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
+def plot() -> None:
+    """Plot a run folder's learning curves and the paper's figures (not built yet)."""
+    _not_built("plot")
+
+
+@main.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
+def bench() -> None:
+    """Benchmarks: render, physics, env, train (not built yet)."""
+    _not_built("bench")
+
+
+# ---------------------------------------------------------------- arenas
+
+
+@main.group(cls=_Group)
+def arena() -> None:
+    """List, inspect and export arenas."""
+
+
+@arena.command(name="list")
+def arena_list() -> None:
+    """List the built-in arenas and their zones."""
+    from quaddqn import arena as arenas
+
+    for name in arenas.builtin_names():
+        loaded = arenas.load(name)
+        click.echo(f"{name}: {loaded.description}")
+        for zone in loaded.zones.values():
+            mark = " (default)" if zone.name == loaded.default_zone else ""
+            goal = "goal" if zone.has_goal else "no goal"
+            n_obstacles = len(zone.scene.boxes) + len(zone.scene.cylinders)
+            click.echo(f"  {zone.name}{mark}: {zone.description} "
+                       f"[{n_obstacles} obstacles, {len(zone.scene.movers)} moving, {goal}, "
+                       f"{len(zone.checkpoints)} checkpoints]")
+
+
+@arena.command(name="show")
+@click.argument("name")
+@click.option("--zone", "zone", default=None, help="Zone to draw (default: all zones).")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="PNG file to write.")
+def arena_show(name: str, zone: str | None, out: Path) -> None:
+    """Draw a top-down map of arena NAME (a built-in name or a path) to a PNG."""
+    from quaddqn import arena as arenas
+    from quaddqn.maps import draw_map
+
+    loaded = arenas.load(name)
+    zones = [loaded.zone(zone).name] if zone else list(loaded.zones)
+    draw_map(loaded, zones, out)
+    click.echo(f"wrote {out}")
+
+
+@arena.command(name="export")
+@click.argument("name")
+@click.option("--zone", "zone", default=None, help="Zone to export (default: all zones).")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Mesh file to write: .glb, .obj, .stl or .ply.")
+def arena_export(name: str, zone: str | None, out: Path) -> None:
+    """Export arena NAME as a triangle mesh (trimesh)."""
+    from quaddqn import arena as arenas
+    from quaddqn.mesh import export_mesh
+
+    loaded = arenas.load(name)
+    zones = [loaded.zone(zone).name] if zone else list(loaded.zones)
+    mesh = export_mesh(loaded, zones, out)
+    click.echo(f"wrote {out} ({len(mesh.faces)} triangles)")
+
+
+@arena.command(name="depth", context_settings={"ignore_unknown_options": True,
+                                                "allow_extra_args": True})
+def arena_depth() -> None:
+    """Render one depth frame from a pose (not built yet)."""
+    _not_built("arena depth")
+
+
+if __name__ == "__main__":
+    main()
