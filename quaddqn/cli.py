@@ -67,10 +67,51 @@ def plot() -> None:
     _not_built("plot")
 
 
-@main.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
+@main.group(cls=_Group)
 def bench() -> None:
-    """Benchmarks: render, physics, env, train (not built yet)."""
-    _not_built("bench")
+    """Benchmarks: render, physics, env, train (figures as throughputs, with threads used)."""
+
+
+def _bench_report(result: dict, json_path: Path | None) -> None:
+    from quaddqn.bench import write_json
+
+    for key, value in result.items():
+        shown = f"{value:,.1f}" if isinstance(value, float) else value
+        click.echo(f"{key}: {shown}")
+    if json_path is not None:
+        write_json(result, json_path)
+
+
+_json_option = click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path),
+                            default=None, help="Also write the figures to this JSON file.")
+
+
+@bench.command(name="render", context_settings={"ignore_unknown_options": True,
+                                                 "allow_extra_args": True})
+def bench_render() -> None:
+    """Depth frames per second of the ray caster (not built yet)."""
+    _not_built("bench render")
+
+
+@bench.command(name="physics", context_settings={"ignore_unknown_options": True,
+                                                  "allow_extra_args": True})
+def bench_physics() -> None:
+    """Drone-substeps per second of the physics and flight controller (not built yet)."""
+    _not_built("bench physics")
+
+
+@bench.command(name="env", context_settings={"ignore_unknown_options": True,
+                                              "allow_extra_args": True})
+def bench_env() -> None:
+    """Env steps per second, one env and batched (not built yet)."""
+    _not_built("bench env")
+
+
+@bench.command(name="train", context_settings={"ignore_unknown_options": True,
+                                                "allow_extra_args": True})
+def bench_train() -> None:
+    """Env steps per second while training, beside Stable-Baselines3 (not built yet)."""
+    _not_built("bench train")
 
 
 # ---------------------------------------------------------------- arenas

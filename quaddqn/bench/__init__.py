@@ -1,0 +1,34 @@
+"""Benchmarks behind ``quaddqn bench``: one module per figure, each with a ``run`` function.
+
+``run(**options) -> dict`` measures and returns plain numbers; it always includes ``threads``
+(the Numba threads it ran on, which honours ``NUMBA_NUM_THREADS``). The CLI prints the dict and
+writes it with ``--json``. Figures are throughputs; compare them only within one run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from quaddqn.errors import QuaddqnError
+
+
+def numba_threads() -> int:
+    """Threads Numba's parallel kernels use now."""
+    import numba
+
+    return int(numba.get_num_threads())
+
+
+def write_json(result: dict, path: Path) -> None:
+    """Write ``result`` to ``path`` atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(json.dumps(result, indent=2) + "\n")
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise QuaddqnError(f"{path}: --json: cannot write: {exc.strerror}") from None
