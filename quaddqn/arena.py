@@ -186,8 +186,9 @@ class _Reader:
             return default
         return self.table[name]
 
-    def number(self, name: str, default: Any = ..., minimum: float | None = None,
-               strict: bool = False) -> float:
+    def number(
+        self, name: str, default: Any = ..., minimum: float | None = None, strict: bool = False
+    ) -> float:
         value = self.raw(name, default)
         return _number(value, self.source, self.key(name), minimum, strict)
 
@@ -213,7 +214,9 @@ class _Reader:
             raise self.error(name, f"must be an array of tables, got {_kind(value)}")
         if len(value) > MAX_OBSTACLES:
             raise self.error(name, f"has {len(value)} entries; at most {MAX_OBSTACLES}")
-        return [_Reader(item, self.source, f"{self.key(name)}[{i}]") for i, item in enumerate(value)]
+        return [
+            _Reader(item, self.source, f"{self.key(name)}[{i}]") for i, item in enumerate(value)
+        ]
 
     def sub(self, name: str) -> _Reader | None:
         if name not in self.table:
@@ -228,13 +231,20 @@ class _Reader:
 
 
 def _kind(value: Any) -> str:
-    names = {bool: "a boolean", int: "an integer", float: "a number", str: "a string",
-             list: "an array", dict: "a table"}
+    names = {
+        bool: "a boolean",
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        list: "an array",
+        dict: "a table",
+    }
     return names.get(type(value), type(value).__name__)
 
 
-def _number(value: Any, source: str, key: str, minimum: float | None = None,
-            strict: bool = False) -> float:
+def _number(
+    value: Any, source: str, key: str, minimum: float | None = None, strict: bool = False
+) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise where(source, key, f"must be a number, got {_kind(value)}")
     number = float(value)
@@ -283,8 +293,11 @@ def _box(reader: _Reader) -> tuple[list[float], bool, Any]:
     size = reader.vector("size", 3)
     for i, name in enumerate("xyz"):
         if not size[i] > 0:
-            raise where(reader.source, f"{reader.key('size')}[{i}]",
-                        f"{name} size must be > 0, got {size[i]:g}")
+            raise where(
+                reader.source,
+                f"{reader.key('size')}[{i}]",
+                f"{name} size must be > 0, got {size[i]:g}",
+            )
     yaw = math.radians(reader.number("yaw_deg", 0.0))
     movable = not reader.boolean("fixed", False)
     motion = _motion(reader.sub("motion"))
@@ -374,10 +387,16 @@ def _zone(reader: _Reader, name: str, arena_bounds: np.ndarray, shared: tuple) -
         for kind, index, motion in movers
     ]
     boxes, cylinders = s_boxes + boxes, s_cylinders + cylinders
-    mover_rows = [[kind, index, *axis, amp, period, phase]
-                  for kind, index, (axis, amp, period, phase) in movers]
-    scene = Scene(bounds, np.array(boxes).reshape(-1, 7), np.array(cylinders).reshape(-1, 5),
-                  np.array(mover_rows).reshape(-1, 8))
+    mover_rows = [
+        [kind, index, *axis, amp, period, phase]
+        for kind, index, (axis, amp, period, phase) in movers
+    ]
+    scene = Scene(
+        bounds,
+        np.array(boxes).reshape(-1, 7),
+        np.array(cylinders).reshape(-1, 5),
+        np.array(mover_rows).reshape(-1, 8),
+    )
 
     start = reader.vector("start", 3)
     start_yaw = math.radians(reader.number("start_yaw_deg", 0.0))
@@ -389,8 +408,12 @@ def _zone(reader: _Reader, name: str, arena_bounds: np.ndarray, shared: tuple) -
         items = reader.raw("goals", [])
         if not isinstance(items, list):
             raise reader.error("goals", f"must be an array of [x, y, z], got {_kind(items)}")
-        goals = np.array([_vector(g, 3, reader.source, f"{reader.key('goals')}[{i}]")
-                          for i, g in enumerate(items)]).reshape(-1, 3)
+        goals = np.array(
+            [
+                _vector(g, 3, reader.source, f"{reader.key('goals')}[{i}]")
+                for i, g in enumerate(items)
+            ]
+        ).reshape(-1, 3)
     goal_radius = reader.number("goal_radius_m", 1.5, minimum=0.0, strict=True)
     checkpoints = []
     for item in reader.tables("checkpoints"):
@@ -405,22 +428,34 @@ def _zone(reader: _Reader, name: str, arena_bounds: np.ndarray, shared: tuple) -
     for i, box in enumerate(boxes):
         _check_inside(reader, f"boxes[{i}]", np.array(box[:3]), bounds)
     for i, cyl in enumerate(cylinders):
-        _check_inside(reader, f"cylinders[{i}]", np.array([cyl[0], cyl[1], bounds[0, 2] + 0.0]),
-                      bounds, check_z=False)
+        _check_inside(
+            reader,
+            f"cylinders[{i}]",
+            np.array([cyl[0], cyl[1], bounds[0, 2] + 0.0]),
+            bounds,
+            check_z=False,
+        )
     _check_point(reader, "start", start, scene)
     for i, goal in enumerate(goals):
         _check_point(reader, "goal" if reader.has("goal") else f"goals[{i}]", goal, scene)
     return Zone(
-        name=name, description=description, scene=scene,
+        name=name,
+        description=description,
+        scene=scene,
         movable_boxes=np.array(s_box_movable + box_movable, dtype=bool),
         movable_cylinders=np.array(s_cyl_movable + cyl_movable, dtype=bool),
-        start=start, start_yaw_rad=start_yaw, goals=goals, goal_radius_m=goal_radius,
-        checkpoints=np.array(checkpoints).reshape(-1, 4), randomize=randomize,
+        start=start,
+        start_yaw_rad=start_yaw,
+        goals=goals,
+        goal_radius_m=goal_radius,
+        checkpoints=np.array(checkpoints).reshape(-1, 4),
+        randomize=randomize,
     )
 
 
-def _check_inside(reader: _Reader, key: str, center: np.ndarray, bounds: np.ndarray,
-                  check_z: bool = True) -> None:
+def _check_inside(
+    reader: _Reader, key: str, center: np.ndarray, bounds: np.ndarray, check_z: bool = True
+) -> None:
     axes = 3 if check_z else 2
     if np.any(center[:axes] < bounds[0, :axes]) or np.any(center[:axes] > bounds[1, :axes]):
         raise reader.error(key, f"centre {_fmt(center[:axes])} is outside the zone's bounds")
@@ -449,8 +484,14 @@ def parse(raw: dict, source: str, default_name: str = "arena") -> Arena:
     if default_zone not in zones:
         raise top.error("default_zone", f"names no zone: {default_zone!r}")
     top.done()
-    return Arena(name=name, source=source, description=description, bounds=bounds,
-                 zones=zones, default_zone=default_zone)
+    return Arena(
+        name=name,
+        source=source,
+        description=description,
+        bounds=bounds,
+        zones=zones,
+        default_zone=default_zone,
+    )
 
 
 # --------------------------------------------------------------------------- layouts
@@ -467,9 +508,13 @@ def sample_episode(zone: Zone, rng: np.random.Generator) -> Episode:
         boxes = zone.scene.boxes.copy()
         cylinders = zone.scene.cylinders.copy()
         if r.obstacle_xy_m > 0:
-            boxes[:, 0:2] += _uniform(rng, r.obstacle_xy_m, (len(boxes), 2)) * zone.movable_boxes[:, None]
-            cylinders[:, 0:2] += (_uniform(rng, r.obstacle_xy_m, (len(cylinders), 2))
-                                  * zone.movable_cylinders[:, None])
+            boxes[:, 0:2] += (
+                _uniform(rng, r.obstacle_xy_m, (len(boxes), 2)) * zone.movable_boxes[:, None]
+            )
+            cylinders[:, 0:2] += (
+                _uniform(rng, r.obstacle_xy_m, (len(cylinders), 2))
+                * zone.movable_cylinders[:, None]
+            )
         scene = Scene(zone.scene.bounds, boxes, cylinders, zone.scene.movers)
         start = zone.start.copy()
         start[:2] += _uniform(rng, np.array(r.start_xy_m), (2,))
@@ -484,8 +529,15 @@ def sample_episode(zone: Zone, rng: np.random.Generator) -> Episode:
     else:
         scene, start, yaw = zone.scene, zone.start.copy(), zone.start_yaw_rad
         goal = zone.goals[0].copy() if zone.has_goal else None
-    return Episode(zone=zone.name, scene=scene, start=start, start_yaw_rad=yaw, goal=goal,
-                   goal_radius_m=zone.goal_radius_m, checkpoints=zone.checkpoints.copy())
+    return Episode(
+        zone=zone.name,
+        scene=scene,
+        start=start,
+        start_yaw_rad=yaw,
+        goal=goal,
+        goal_radius_m=zone.goal_radius_m,
+        checkpoints=zone.checkpoints.copy(),
+    )
 
 
 def _uniform(rng: np.random.Generator, half_range: Any, shape: tuple) -> np.ndarray:

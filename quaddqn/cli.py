@@ -48,8 +48,9 @@ def train() -> None:
     _not_built("train")
 
 
-@main.command(name="eval", context_settings={"ignore_unknown_options": True,
-                                             "allow_extra_args": True})
+@main.command(
+    name="eval", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+)
 def evaluate() -> None:
     """Evaluate a checkpoint or a baseline policy (not built yet)."""
     _not_built("eval")
@@ -82,33 +83,42 @@ def _bench_report(result: dict, json_path: Path | None) -> None:
         write_json(result, json_path)
 
 
-_json_option = click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path),
-                            default=None, help="Also write the figures to this JSON file.")
+_json_option = click.option(
+    "--json",
+    "json_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Also write the figures to this JSON file.",
+)
 
 
-@bench.command(name="render", context_settings={"ignore_unknown_options": True,
-                                                 "allow_extra_args": True})
+@bench.command(
+    name="render", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+)
 def bench_render() -> None:
     """Depth frames per second of the ray caster (not built yet)."""
     _not_built("bench render")
 
 
-@bench.command(name="physics", context_settings={"ignore_unknown_options": True,
-                                                  "allow_extra_args": True})
+@bench.command(
+    name="physics", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+)
 def bench_physics() -> None:
     """Drone-substeps per second of the physics and flight controller (not built yet)."""
     _not_built("bench physics")
 
 
-@bench.command(name="env", context_settings={"ignore_unknown_options": True,
-                                              "allow_extra_args": True})
+@bench.command(
+    name="env", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+)
 def bench_env() -> None:
     """Env steps per second, one env and batched (not built yet)."""
     _not_built("bench env")
 
 
-@bench.command(name="train", context_settings={"ignore_unknown_options": True,
-                                                "allow_extra_args": True})
+@bench.command(
+    name="train", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+)
 def bench_train() -> None:
     """Env steps per second while training, beside Stable-Baselines3 (not built yet)."""
     _not_built("bench train")
@@ -134,16 +144,22 @@ def arena_list() -> None:
             mark = " (default)" if zone.name == loaded.default_zone else ""
             goal = "goal" if zone.has_goal else "no goal"
             n_obstacles = len(zone.scene.boxes) + len(zone.scene.cylinders)
-            click.echo(f"  {zone.name}{mark}: {zone.description} "
-                       f"[{n_obstacles} obstacles, {len(zone.scene.movers)} moving, {goal}, "
-                       f"{len(zone.checkpoints)} checkpoints]")
+            click.echo(
+                f"  {zone.name}{mark}: {zone.description} "
+                f"[{n_obstacles} obstacles, {len(zone.scene.movers)} moving, {goal}, "
+                f"{len(zone.checkpoints)} checkpoints]"
+            )
 
 
 @arena.command(name="show")
 @click.argument("name")
 @click.option("--zone", "zone", default=None, help="Zone to draw (default: all zones).")
-@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="PNG file to write.")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="PNG file to write.",
+)
 def arena_show(name: str, zone: str | None, out: Path) -> None:
     """Draw a top-down map of arena NAME (a built-in name or a path) to a PNG."""
     from quaddqn import arena as arenas
@@ -158,8 +174,12 @@ def arena_show(name: str, zone: str | None, out: Path) -> None:
 @arena.command(name="export")
 @click.argument("name")
 @click.option("--zone", "zone", default=None, help="Zone to export (default: all zones).")
-@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="Mesh file to write: .glb, .obj, .stl or .ply.")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="Mesh file to write: .glb, .obj, .stl or .ply.",
+)
 def arena_export(name: str, zone: str | None, out: Path) -> None:
     """Export arena NAME as a triangle mesh (trimesh)."""
     from quaddqn import arena as arenas
@@ -171,8 +191,9 @@ def arena_export(name: str, zone: str | None, out: Path) -> None:
     click.echo(f"wrote {out} ({len(mesh.faces)} triangles)")
 
 
-@arena.command(name="depth", context_settings={"ignore_unknown_options": True,
-                                                "allow_extra_args": True})
+@arena.command(
+    name="depth", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+)
 def arena_depth() -> None:
     """Render one depth frame from a pose (not built yet)."""
     _not_built("arena depth")

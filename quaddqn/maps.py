@@ -42,8 +42,13 @@ def draw_scene(ax: plt.Axes, scene: Scene) -> None:
     for kind, index, axx, axy, _axz, amp, _period, _phase in scene.movers:
         rows = scene.boxes if int(kind) == KIND_BOX else scene.cylinders
         cx, cy = rows[int(index), 0], rows[int(index), 1]
-        ax.plot([cx - amp * axx, cx + amp * axx], [cy - amp * axy, cy + amp * axy],
-                color=MOVER_COLOR, ls="--", lw=1.0)
+        ax.plot(
+            [cx - amp * axx, cx + amp * axx],
+            [cy - amp * axy, cy + amp * axy],
+            color=MOVER_COLOR,
+            ls="--",
+            lw=1.0,
+        )
 
 
 def draw_zone(ax: plt.Axes, zone: Zone) -> None:
@@ -51,8 +56,15 @@ def draw_zone(ax: plt.Axes, zone: Zone) -> None:
     draw_scene(ax, zone.scene)
     sx, sy = zone.start[:2]
     ax.plot(sx, sy, "o", color="tab:green", ms=6)
-    ax.arrow(sx, sy, 2.0 * math.cos(zone.start_yaw_rad), 2.0 * math.sin(zone.start_yaw_rad),
-             color="tab:green", width=0.15, length_includes_head=True)
+    ax.arrow(
+        sx,
+        sy,
+        2.0 * math.cos(zone.start_yaw_rad),
+        2.0 * math.sin(zone.start_yaw_rad),
+        color="tab:green",
+        width=0.15,
+        length_includes_head=True,
+    )
     for goal in zone.goals:
         ax.add_patch(Circle(goal[:2], zone.goal_radius_m, fc="none", ec="tab:blue", lw=1.5))
         ax.plot(goal[0], goal[1], "*", color="tab:blue", ms=10)

@@ -37,11 +37,15 @@ def scene_mesh(scene: Scene, tolerance_m: float = TESSELLATION_TOLERANCE_M) -> t
     enclosure.invert()
     parts = [enclosure]
     for cx, cy, cz, hx, hy, hz, yaw in scene.boxes:
-        parts.append(trimesh.creation.box(extents=[2 * hx, 2 * hy, 2 * hz],
-                                          transform=_box_transform(cx, cy, cz, yaw)))
+        parts.append(
+            trimesh.creation.box(
+                extents=[2 * hx, 2 * hy, 2 * hz], transform=_box_transform(cx, cy, cz, yaw)
+            )
+        )
     for cx, cy, radius, z0, z1 in scene.cylinders:
-        cylinder = trimesh.creation.cylinder(radius=radius, height=z1 - z0,
-                                             sections=cylinder_sections(radius, tolerance_m))
+        cylinder = trimesh.creation.cylinder(
+            radius=radius, height=z1 - z0, sections=cylinder_sections(radius, tolerance_m)
+        )
         cylinder.apply_translation([cx, cy, (z0 + z1) / 2.0])
         parts.append(cylinder)
     return trimesh.util.concatenate(parts)
@@ -51,8 +55,12 @@ def _distinct_scenes(arena: Arena, zones: list[str]) -> list[Scene]:
     scenes: list[Scene] = []
     for name in zones:
         scene = arena.zone(name).scene
-        same = any(np.array_equal(s.bounds, scene.bounds) and np.array_equal(s.boxes, scene.boxes)
-                   and np.array_equal(s.cylinders, scene.cylinders) for s in scenes)
+        same = any(
+            np.array_equal(s.bounds, scene.bounds)
+            and np.array_equal(s.boxes, scene.boxes)
+            and np.array_equal(s.cylinders, scene.cylinders)
+            for s in scenes
+        )
         if not same:
             scenes.append(scene)
     return scenes
@@ -67,8 +75,10 @@ def export_mesh(arena: Arena, zones: list[str], out: Path) -> trimesh.Trimesh:
     """Write the mesh of ``zones`` to ``out``; the format follows the suffix."""
     out = Path(out)
     if out.suffix.lower() not in MESH_SUFFIXES:
-        raise QuaddqnError(f"{out}: --out: unknown mesh format {out.suffix!r} "
-                           f"(use one of {', '.join(MESH_SUFFIXES)})")
+        raise QuaddqnError(
+            f"{out}: --out: unknown mesh format {out.suffix!r} "
+            f"(use one of {', '.join(MESH_SUFFIXES)})"
+        )
     mesh = arena_mesh(arena, zones)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")
