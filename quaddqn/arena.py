@@ -252,9 +252,9 @@ def _number(
         raise where(source, key, f"must be finite, got {value}")
     if minimum is not None:
         if strict and not number > minimum:
-            raise where(source, key, f"must be > {minimum:g}, got {value}")
+            raise where(source, key, f"must be > {minimum:g}, got {number:g}")
         if not strict and number < minimum:
-            raise where(source, key, f"must be >= {minimum:g}, got {value}")
+            raise where(source, key, f"must be >= {minimum:g}, got {number:g}")
     return number
 
 
@@ -379,6 +379,12 @@ def _zone(reader: _Reader, name: str, arena_bounds: np.ndarray, shared: tuple) -
     description = reader.text("description", "")
     sub = reader.sub("bounds")
     bounds = arena_bounds if sub is None else _bounds(sub)
+    if np.any(bounds[0] < arena_bounds[0]) or np.any(bounds[1] > arena_bounds[1]):
+        raise reader.error(
+            "bounds",
+            f"{_fmt(bounds[0])}..{_fmt(bounds[1])} reach outside the "
+            f"arena's bounds {_fmt(arena_bounds[0])}..{_fmt(arena_bounds[1])}",
+        )
     boxes, box_movable, cylinders, cyl_movable, movers = _obstacles(reader)
     s_boxes, s_box_movable, s_cylinders, s_cyl_movable, s_movers = shared
     # Shared obstacles come first; offset the zone's own movers' indices past them.
