@@ -1,0 +1,157 @@
+"""Checkpoints: atomic save of a plain payload, and a safe load that never runs code.
+
+A checkpoint file is ``torch.save`` of ``{"format_version": int, "payload": dict}``. The payload
+holds only tensors, plain Python types (``None``, ``bool``, ``int``, ``float``, ``str``, and
+``list``/``tuple``/``dict`` of them; dict keys ``str`` or ``int``) and NumPy arrays, which are
+stored as tensors. :func:`save_checkpoint` checks that before it writes anything; loading uses
+``torch.load(weights_only=True)``, whose unpickler builds only those types, so a file crafted to
+run code is refused, not run.
+
+Random states go in as plain types too: :func:`numpy_rng_state` (a ``Generator``'s bit-generator
+state, a dict of ints and strings) and :func:`torch_rng_state` (a uint8 tensor).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from quaddqn.errors import QuaddqnError
+
+#: Version of the file layout; a file with a larger one was written by a newer quaddqn.
+FORMAT_VERSION = 1
+
+_SCALARS = (type(None), bool, int, float, str)
+
+
+def _plain(value: Any, key: str) -> Any:
+    """``value`` with NumPy arrays and scalars turned into tensors and Python scalars.
+
+    Raises ``TypeError`` naming the key path for anything ``weights_only`` loading cannot build.
+    """
+    if isinstance(value, torch.Tensor):
+        return value
+    if isinstance(value, np.ndarray):
+        if value.dtype == object:
+            raise TypeError(f"checkpoint payload {key}: object arrays cannot be saved")
+        return torch.from_numpy(np.ascontiguousarray(value))
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, _SCALARS):
+        return value
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str | int) or isinstance(k, bool):
+                raise TypeError(f"checkpoint payload {key}: key {k!r} is not a str or int")
+            out[k] = _plain(v, f"{key}.{k}")
+        return out
+    if isinstance(value, list | tuple):
+        items = [_plain(v, f"{key}[{i}]") for i, v in enumerate(value)]
+        return tuple(items) if isinstance(value, tuple) else items
+    raise TypeError(
+        f"checkpoint payload {key}: {type(value).__name__} is not a tensor, array or plain type"
+    )
+
+
+def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
+    """Write ``payload`` to ``path`` atomically: a reader sees the old file or the new, whole.
+
+    The file is written to a temporary file in the same folder, flushed and fsynced, then moved
+    over ``path`` with ``os.replace``. Raises ``TypeError`` (before writing) if the payload holds
+    anything but tensors, NumPy arrays and plain types. Returns the path written.
+    """
+    if not isinstance(payload, dict):
+        raise TypeError(f"checkpoint payload must be a dict, got {type(payload).__name__}")
+    document = {"format_version": FORMAT_VERSION, "payload": _plain(payload, "payload")}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            torch.save(document, handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+    return path
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make the rename durable (POSIX); a no-op where folders cannot be opened."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def load_checkpoint(
+    path: str | os.PathLike, required: Iterable[str] = (), map_location: str = "cpu"
+) -> dict[str, Any]:
+    """The payload saved at ``path``, loaded with ``torch.load(weights_only=True)``.
+
+    Raises :class:`~quaddqn.errors.QuaddqnError` naming the file if it is missing, unreadable
+    (truncated, not a checkpoint, or holding anything but tensors and plain types), written by a
+    newer format version, or lacking one of the ``required`` payload keys.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise QuaddqnError(f"{path}: no such checkpoint file")
+    try:
+        document = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises several types for corrupt or unsafe files
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise QuaddqnError(
+            f"{path}: not a readable quaddqn checkpoint (truncated, corrupt, or holding "
+            f"objects that are not tensors or plain types): {reason[:200]}"
+        ) from None
+    if not isinstance(document, dict) or not isinstance(document.get("format_version"), int):
+        raise QuaddqnError(f"{path}: format_version: missing; not a quaddqn checkpoint")
+    version = document["format_version"]
+    if version > FORMAT_VERSION:
+        raise QuaddqnError(
+            f"{path}: format_version: {version} is newer than this quaddqn reads "
+            f"({FORMAT_VERSION}); upgrade quaddqn"
+        )
+    payload = document.get("payload")
+    if not isinstance(payload, dict):
+        raise QuaddqnError(f"{path}: payload: missing; not a quaddqn checkpoint")
+    for key in required:
+        if key not in payload:
+            raise QuaddqnError(f"{path}: {key}: missing from the checkpoint")
+    return payload
+
+
+def numpy_rng_state(generator: np.random.Generator) -> dict[str, Any]:
+    """The state of ``generator``'s bit generator as plain types (ints, strings, dicts)."""
+    return dict(generator.bit_generator.state)
+
+
+def set_numpy_rng_state(generator: np.random.Generator, state: dict[str, Any]) -> None:
+    """Restore ``generator`` to a state from :func:`numpy_rng_state`."""
+    generator.bit_generator.state = state
+
+
+def torch_rng_state() -> torch.Tensor:
+    """The CPU torch generator's state (a uint8 tensor)."""
+    return torch.get_rng_state()
+
+
+def set_torch_rng_state(state: torch.Tensor) -> None:
+    """Restore the CPU torch generator to a state from :func:`torch_rng_state`."""
+    torch.set_rng_state(state)
