@@ -1,0 +1,117 @@
+"""Routes, reward terms and end rules, against hand-computed values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from quaddqn import tasks
+from quaddqn.tasks import RewardWeights, Routes
+
+
+def route_with_turn() -> Routes:
+    """Start (0,0), checkpoint (10,0) r=1, goal (10,10) r=2; one route with no checkpoints."""
+    routes = Routes(2, 3)
+    routes.set(
+        0, np.array([0.0, 0, 1]), np.array([[10.0, 0, 1, 1.0]]), np.array([10.0, 10, 1]), 2.0
+    )
+    routes.set(1, np.array([0.0, 0, 1]), np.zeros((0, 4)), np.array([20.0, 0, 1]), 1.5)
+    return routes
+
+
+def test_to_go_follows_the_route_not_the_crow_line():
+    routes = route_with_turn()
+    idx = np.arange(2)
+    np.testing.assert_allclose(routes.start_to_go, [20.0, 20.0])
+    p = np.array([[5.0, 0, 1], [5.0, 0, 1]])
+    np.testing.assert_allclose(routes.to_go(p, idx), [15.0, 15.0])
+
+
+def test_checkpoints_count_in_order_and_switch_the_target():
+    routes = route_with_turn()
+    idx = np.arange(2)
+    passed, goal = routes.advance(np.array([[9.5, 0.5, 1], [9.5, 0.5, 1]]), idx)
+    np.testing.assert_array_equal(passed, [1, 0])
+    np.testing.assert_array_equal(goal, [False, False])
+    np.testing.assert_allclose(routes.target(idx), [[10, 10, 1], [20, 0, 1]])
+    np.testing.assert_array_equal(routes.checkpoints_reached(idx), [1, 0])
+    # The jump in to-go on switching is downhill (triangle inequality).
+    np.testing.assert_allclose(
+        routes.to_go(np.array([[9.5, 0.5, 1]] * 2), idx)[0], np.hypot(0.5, 9.5)
+    )
+    passed, goal = routes.advance(np.array([[10.0, 8.5, 1], [19.0, 0.5, 1]]), idx)
+    np.testing.assert_array_equal(goal, [True, True])
+
+
+def test_off_route_is_distance_to_the_polyline():
+    routes = route_with_turn()
+    idx = np.arange(2)
+    p = np.array([[12.0, 5.0, 1], [5.0, -3.0, 1]])
+    np.testing.assert_allclose(routes.off_route(p, idx), [2.0, 3.0])
+
+
+def test_avoid_only_routes_have_no_goal_terms():
+    routes = Routes(1, 2)
+    routes.set(0, np.array([1.0, 2, 3]), np.zeros((0, 4)), None, 1.0)
+    idx = np.arange(1)
+    assert not routes.has_goal(idx)[0]
+    assert routes.to_go(np.zeros((1, 3)), idx)[0] == 0.0
+    assert routes.off_route(np.zeros((1, 3)), idx)[0] == 0.0
+    terms = tasks.reward_terms(
+        np.array([3.0]),
+        np.array([0.0]),
+        np.array([0.0]),
+        np.array([False]),
+        np.array([False]),
+        np.array([0]),
+        np.array([False]),
+    )
+    assert terms["progress"][0] == 0.0 and terms["alive"][0] == 1.0
+
+
+def test_weighted_reward_by_hand():
+    terms = tasks.reward_terms(
+        progress_m=np.array([0.4, 0.0]),
+        off_route_m=np.array([1.0, 2.0]),
+        sharpness=np.array([1.0, 0.5]),
+        collided=np.array([False, True]),
+        reached_goal=np.array([True, False]),
+        checkpoints=np.array([1, 0]),
+        has_goal=np.array([True, True]),
+    )
+    w = RewardWeights(
+        progress=1.0,
+        line=0.1,
+        sharp_yaw=0.2,
+        collision=10,
+        goal=5,
+        checkpoint=2,
+        alive=0.3,
+        step=0.01,
+    )
+    expected = [0.4 - 0.1 - 0.2 + 5 + 2 - 0.01, 0.0 - 0.2 - 0.2 * 0.25 - 10 - 0.01]
+    np.testing.assert_allclose(tasks.weigh(terms, w), expected)
+
+
+@pytest.mark.parametrize(
+    ("collided", "goal", "off", "to_go", "expected"),
+    [
+        (True, True, 0.0, 0.0, tasks.END_COLLISION),
+        (False, True, 0.0, 0.0, tasks.END_GOAL),
+        (False, False, 9.0, 5.0, tasks.END_OFF_ROUTE),
+        (False, False, 0.0, 31.0, tasks.END_TOO_FAR),
+        (False, False, 7.9, 29.9, tasks.END_NONE),
+    ],
+)
+def test_end_reasons(collided, goal, off, to_go, expected):
+    reasons = tasks.end_reasons(
+        np.array([collided]),
+        np.array([goal]),
+        np.array([off]),
+        np.array([to_go]),
+        np.array([20.0]),
+        np.array([True]),
+        off_route_limit_m=8.0,
+        too_far_m=10.0,
+    )
+    assert reasons[0] == expected
