@@ -1,0 +1,419 @@
+"""Double DQN: the Q-network, the target of van Hasselt et al. (2016), and the learner.
+
+The network is the paper's 4 convolutional + 2 dense layers on the depth image (the Nature-DQN
+trunk with a fourth 3x3 convolution), with two options the paper names as future work: a dueling
+head (Wang et al. 2016) and fusing the goal vector (distance, cos and sin of the bearing) into the
+dense layers.
+
+The update reads beside the paper's equation::
+
+    a*  = argmax_a Q_online(s', a)
+    y   = r + gamma^n (1 - terminated) Q_target(s', a*)
+    L   = Huber(Q_online(s, a) - y)
+
+``terminated`` is true termination only (a crash, leaving the arena, reaching the goal): a time
+limit (truncation) bootstraps from the true final observation, which the replay memory keeps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from quaddqn.errors import QuaddqnError
+
+#: Convolutions of the trunk: (out channels, kernel, stride).
+CONV_LAYERS = ((32, 8, 4), (64, 4, 2), (64, 3, 1), (64, 3, 1))
+
+
+class QNetwork(nn.Module):
+    """Q-values of every action from a stack of depth frames and, optionally, the goal vector.
+
+    Parameters: ``n_actions``; ``in_frames`` (frame stack k); ``image_hw`` (H, W), at least
+    52x52 for the four convolutions; ``dueling`` (V + A - mean A); ``goal_dim`` (0: no goal
+    input; else the goal is concatenated to the image features, the input of the dense layers);
+    ``hidden`` (width of the dense layer).
+    """
+
+    def __init__(
+        self,
+        n_actions: int,
+        in_frames: int = 1,
+        image_hw: tuple[int, int] = (84, 84),
+        dueling: bool = False,
+        goal_dim: int = 0,
+        hidden: int = 512,
+    ) -> None:
+        super().__init__()
+        self.n_actions = int(n_actions)
+        self.goal_dim = int(goal_dim)
+        self.dueling = bool(dueling)
+        layers: list[nn.Module] = []
+        channels = in_frames
+        for out, kernel, stride in CONV_LAYERS:
+            layers += [nn.Conv2d(channels, out, kernel, stride), nn.ReLU()]
+            channels = out
+        self.trunk = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            n_features = self.trunk(torch.zeros(1, in_frames, *image_hw)).shape[1]
+        self.hidden = nn.Sequential(nn.Linear(n_features + self.goal_dim, hidden), nn.ReLU())
+        self.head = nn.Linear(hidden, self.n_actions)
+        self.value = nn.Linear(hidden, 1) if self.dueling else None
+
+    def forward(self, depth: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
+        """Q-values ``(B, n_actions)`` of ``depth`` ``(B, k, H, W)`` uint8 (0-255, scaled by
+        1/255 here) and ``goal`` ``(B, goal_dim)`` float (``None`` when ``goal_dim`` is 0).
+        """
+        features = self.trunk(depth.float() / 255.0)  # (B, 64 * h * w)
+        if self.goal_dim:
+            if goal is None:
+                raise ValueError(f"this network takes a goal of size {self.goal_dim}")
+            features = torch.cat([features, goal.to(features.dtype)], dim=1)
+        hidden = self.hidden(features)  # (B, hidden)
+        advantage = self.head(hidden)  # (B, n_actions)
+        if self.value is None:
+            return advantage
+        return self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
+
+
+@torch.no_grad()
+def double_dqn_targets(
+    online: nn.Module,
+    target: nn.Module,
+    reward: torch.Tensor,
+    next_depth: torch.Tensor,
+    next_goal: torch.Tensor | None,
+    terminated: torch.Tensor,
+    gamma_n: torch.Tensor | float,
+    double: bool = True,
+) -> torch.Tensor:
+    """TD targets ``(B,)`` float32: ``y = r + gamma_n (1 - terminated) Q_target(s', a*)``.
+
+    ``a* = argmax_a Q_online(s', a)`` (Double DQN, van Hasselt et al. 2016), or with ``double``
+    false ``a* = argmax_a Q_target(s', a)`` (the plain DQN max, for ablations). ``reward`` ``(B,)``
+    is the (n-step) return, ``gamma_n`` ``(B,)`` or scalar the discount ``gamma^n`` of the
+    bootstrap, ``terminated`` ``(B,)`` true only for real terminations.
+    """
+    q_target = target(next_depth, next_goal).float()  # (B, A)
+    if double:
+        best = online(next_depth, next_goal).argmax(dim=1, keepdim=True)  # (B, 1)
+    else:
+        best = q_target.argmax(dim=1, keepdim=True)
+    bootstrap = q_target.gather(1, best).squeeze(1)  # (B,)
+    not_done = 1.0 - terminated.float()
+    return reward.float() + gamma_n * not_done * bootstrap
+
+
+@dataclass
+class DQNConfig:
+    """Every hyperparameter of the learner; intervals are counted in env steps (all drones).
+
+    Defaults aim at a run that learns on a laptop CPU in hours, not the 10M-step Atari budget.
+    """
+
+    lr: float = 1e-4  # Adam learning rate
+    adam_eps: float = 1.5e-4
+    gamma: float = 0.99
+    batch_size: int = 32
+    buffer_size: int = 100_000  # transitions (frames) kept; 100k at 84x84 is about 0.7 GB
+    learning_starts: int = 5_000  # env steps collected before the first gradient step
+    train_freq: int = 4  # env steps per round of gradient steps
+    gradient_steps: int = 1  # gradient steps per round
+    target_update_interval: int = 2_000  # env steps between target updates
+    tau: float = 1.0  # 1: hard copy; < 1: Polyak averaging at each target update
+    eps_start: float = 1.0
+    eps_end: float = 0.05
+    eps_decay_steps: int = 50_000  # env steps of the linear decay
+    eps_fraction: float | None = None  # if set: decay over this fraction of the run's steps
+    n_step: int = 1  # n-step returns (1: the paper's one-step target)
+    huber: bool = True  # Huber (smooth L1) loss; false: mean squared error
+    max_grad_norm: float = 10.0  # gradient clipping by global norm; <= 0: off
+    double: bool = True  # Double DQN target; false: plain DQN max
+    dueling: bool = False
+    fuse_goal: bool = True  # feed the goal vector to the dense layers
+    frame_stack: int = 1
+    hidden: int = 512
+    seed: int = 0
+    bf16: bool = True  # bfloat16 autocast (faster on CPUs with AMX or AVX512-BF16)
+    channels_last: bool = True  # NHWC layout for the convolutions (faster with oneDNN)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`QuaddqnError` naming the key of the first value out of range."""
+        checks = {
+            "lr": self.lr > 0,
+            "adam_eps": self.adam_eps > 0,
+            "gamma": 0.0 <= self.gamma <= 1.0,
+            "batch_size": self.batch_size >= 1,
+            "buffer_size": self.buffer_size >= 1,
+            "learning_starts": self.learning_starts >= 0,
+            "train_freq": self.train_freq >= 1,
+            "gradient_steps": self.gradient_steps >= 1,
+            "target_update_interval": self.target_update_interval >= 1,
+            "tau": 0.0 < self.tau <= 1.0,
+            "eps_start": 0.0 <= self.eps_start <= 1.0,
+            "eps_end": 0.0 <= self.eps_end <= 1.0,
+            "eps_decay_steps": self.eps_decay_steps >= 0,
+            "eps_fraction": self.eps_fraction is None or 0.0 <= self.eps_fraction <= 1.0,
+            "n_step": self.n_step >= 1,
+            "frame_stack": self.frame_stack >= 1,
+            "hidden": self.hidden >= 1,
+        }
+        for key, ok in checks.items():
+            if not ok:
+                raise _config_error("", key, f"out of range: {getattr(self, key)!r}")
+
+    def epsilon_decay_steps(self, total_steps: int | None) -> int:
+        """Env steps of the epsilon decay: ``eps_fraction * total_steps`` if both are set."""
+        if self.eps_fraction is not None and total_steps:
+            return int(round(self.eps_fraction * total_steps))
+        return self.eps_decay_steps
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as plain types (for TOML, JSON and checkpoints)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "") -> DQNConfig:
+        """A config from ``data``; missing keys keep their defaults.
+
+        Raises :class:`QuaddqnError` naming ``source`` and the key for an unknown key, a value of
+        the wrong type, or one out of range.
+        """
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        values: dict[str, Any] = {}
+        for key, value in data.items():
+            if key not in fields:
+                raise _config_error(source, key, f"unknown key (known: {', '.join(fields)})")
+            values[key] = _coerce(fields[key], value, source)
+        try:
+            return cls(**values)
+        except QuaddqnError as exc:
+            raise _config_error(source, "", str(exc)) from None
+
+
+def _config_error(source: str, key: str, message: str) -> QuaddqnError:
+    prefix = f"{source}: " if source else ""
+    key_part = f"{key}: " if key else ""
+    return QuaddqnError(f"{prefix}{key_part}{message}")
+
+
+def _coerce(field: dataclasses.Field, value: Any, source: str) -> Any:
+    """``value`` as the field's type (an int is accepted for a float); else QuaddqnError."""
+    kind = field.type.removesuffix(" | None")
+    if value is None and kind != field.type:
+        return None
+    is_number = isinstance(value, int | float) and not isinstance(value, bool)
+    if kind == "bool" and isinstance(value, bool):
+        return value
+    if kind == "int" and is_number and isinstance(value, int):
+        return value
+    if kind == "float" and is_number and math.isfinite(value):
+        return float(value)
+    raise _config_error(source, field.name, f"expected {field.type}, got {value!r}")
+
+
+class DQNLearner:
+    """Online and target Q-networks with Adam: acting, the Double DQN update, target sync.
+
+    ``n_actions`` is the env's number of discrete actions; ``goal_dim`` the size of the goal
+    vector (used only if ``config.fuse_goal``); ``device`` a torch device string. Networks are
+    initialised from ``config.seed`` without touching the global torch generator.
+    """
+
+    def __init__(
+        self,
+        n_actions: int,
+        config: DQNConfig | None = None,
+        image_hw: tuple[int, int] = (84, 84),
+        goal_dim: int = 3,
+        device: str = "cpu",
+    ) -> None:
+        self.config = config or DQNConfig()
+        self.n_actions = int(n_actions)
+        self.device = torch.device(device)
+        self.goal_dim = int(goal_dim) if self.config.fuse_goal else 0
+        cfg = self.config
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)
+            self.online, self.target = (
+                QNetwork(
+                    n_actions, cfg.frame_stack, image_hw, cfg.dueling, self.goal_dim, cfg.hidden
+                )
+                for _ in range(2)
+            )
+        self.memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
+        for net in (self.online, self.target):
+            net.to(self.device, memory_format=self.memory_format)
+        self.target.load_state_dict(self.online.state_dict())
+        self.target.requires_grad_(False)
+        # The fused Adam kernel is several times faster on CPU than the per-tensor loop.
+        self.optimizer = torch.optim.Adam(
+            self.online.parameters(), lr=cfg.lr, eps=cfg.adam_eps, fused=True
+        )
+        self.updates = 0
+
+    def _autocast(self) -> torch.autocast:
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16)
+
+    def _tensors(self, depth: np.ndarray, goal: np.ndarray | None):
+        """Depth ``(B, k, H, W)`` uint8 and goal ``(B, goal_dim)`` as tensors on the device."""
+        depth_t = torch.as_tensor(depth, device=self.device).contiguous(
+            memory_format=self.memory_format
+        )
+        if not self.goal_dim:
+            return depth_t, None
+        goal_t = torch.as_tensor(np.asarray(goal, dtype=np.float32), device=self.device)
+        return depth_t, goal_t
+
+    @torch.no_grad()
+    def q_values(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Q-values ``(N, n_actions)`` float32 of a batch of observations (``depth``, ``goal``)."""
+        depth, goal = self._tensors(obs["depth"], obs.get("goal"))
+        with self._autocast():
+            return self.online(depth, goal).float().cpu().numpy()
+
+    def act(
+        self, obs: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator
+    ) -> np.ndarray:
+        """Epsilon-greedy actions ``(N,)`` int64 for a batch of N observations.
+
+        Draws exactly ``N`` uniforms and ``N`` random actions from ``rng`` on every call, whatever
+        ``epsilon`` is, so the stream of random numbers does not depend on the Q-values.
+        """
+        n = len(obs["depth"])
+        explore = rng.random(n) < epsilon
+        random_actions = rng.integers(0, self.n_actions, size=n)
+        if explore.all():
+            return random_actions.astype(np.int64)
+        greedy = self.q_values(obs).argmax(axis=1)
+        return np.where(explore, random_actions, greedy).astype(np.int64)
+
+    def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+        """One gradient step on a batch from the replay memory; returns ``td_loss`` and
+        ``q_values`` (mean Q of the taken actions) as floats.
+
+        ``batch`` holds ``depth``, ``next_depth`` ``(B, k, H, W)`` uint8; ``goal``, ``next_goal``
+        ``(B, g)``; ``action`` ``(B,)`` int; ``reward`` (n-step return), ``terminated``,
+        ``discount`` (``gamma^n``) ``(B,)``.
+        """
+        cfg = self.config
+        depth, goal = self._tensors(batch["depth"], batch.get("goal"))
+        next_depth, next_goal = self._tensors(batch["next_depth"], batch.get("next_goal"))
+        action = torch.as_tensor(batch["action"], device=self.device).long()
+        reward = torch.as_tensor(batch["reward"], device=self.device).float()
+        terminated = torch.as_tensor(batch["terminated"], device=self.device).float()
+        gamma_n = torch.as_tensor(batch["discount"], device=self.device).float()
+        with self._autocast():
+            y = double_dqn_targets(
+                self.online,
+                self.target,
+                reward,
+                next_depth,
+                next_goal,
+                terminated,
+                gamma_n,
+                cfg.double,
+            )  # (B,)
+            q = self.online(depth, goal).float().gather(1, action[:, None]).squeeze(1)  # (B,)
+        loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.max_grad_norm > 0:
+            nn.utils.clip_grad_norm_(self.online.parameters(), cfg.max_grad_norm)
+        self.optimizer.step()
+        self.updates += 1
+        return {"td_loss": float(loss.detach()), "q_values": float(q.detach().mean())}
+
+    @torch.no_grad()
+    def sync_target(self) -> None:
+        """Move the target network towards the online one: a copy if ``tau`` is 1, else
+        ``target = tau * online + (1 - tau) * target`` (Polyak)."""
+        tau = self.config.tau
+        pairs = zip(
+            self.target.state_dict().values(), self.online.state_dict().values(), strict=True
+        )
+        for t, o in pairs:
+            if tau >= 1.0 or not t.is_floating_point():
+                t.copy_(o)
+            else:
+                t.lerp_(o, tau)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Networks, optimizer, config and update count, as tensors and plain types."""
+        return {
+            "config": self.config.to_dict(),
+            "n_actions": self.n_actions,
+            "goal_dim": self.goal_dim,
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned (the networks must have the same shape)."""
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.updates = int(state["updates"])
+
+
+def synthetic_batch(
+    batch_size: int, n_actions: int, config: DQNConfig, image_hw=(84, 84), goal_dim: int = 3
+) -> dict[str, np.ndarray]:
+    """A random batch shaped like the replay memory's, for timing and smoke checks."""
+    rng = np.random.default_rng(config.seed)
+    shape = (batch_size, config.frame_stack, *image_hw)
+    return {
+        "depth": rng.integers(0, 256, shape, dtype=np.uint8),
+        "next_depth": rng.integers(0, 256, shape, dtype=np.uint8),
+        "goal": rng.normal(size=(batch_size, goal_dim)).astype(np.float32),
+        "next_goal": rng.normal(size=(batch_size, goal_dim)).astype(np.float32),
+        "action": rng.integers(0, n_actions, batch_size),
+        "reward": rng.normal(size=batch_size).astype(np.float32),
+        "terminated": (rng.random(batch_size) < 0.1).astype(np.float32),
+        "discount": np.full(batch_size, config.gamma, dtype=np.float32),
+    }
+
+
+#: Settings :func:`measure_update_ms` compares: name -> (bf16, channels_last).
+UPDATE_VARIANTS = {
+    "fp32_ms": (False, False),
+    "fp32_channels_last_ms": (False, True),
+    "bf16_channels_last_ms": (True, True),
+}
+
+
+def measure_update_ms(
+    batch_size: int = 32, n_actions: int = 5, repeats: int = 30, variants=UPDATE_VARIANTS
+) -> dict[str, float]:
+    """Median wall time (ms) of one :meth:`DQNLearner.update` at ``batch_size``, per variant.
+
+    The variants run interleaved in one process, so a busy machine slows them alike; compare them
+    with each other, not across runs.
+    """
+    runs = {}
+    for name, (bf16, channels_last) in variants.items():
+        config = DQNConfig(batch_size=batch_size, bf16=bf16, channels_last=channels_last)
+        learner = DQNLearner(n_actions, config)
+        batch = synthetic_batch(batch_size, n_actions, config)
+        for _ in range(3):  # warm-up: oneDNN picks its kernels on first use
+            learner.update(batch)
+        runs[name] = (learner, batch, [])
+    for _ in range(repeats):
+        for learner, batch, times in runs.values():
+            start = time.perf_counter()
+            learner.update(batch)
+            times.append(1e3 * (time.perf_counter() - start))
+    return {name: float(np.median(times)) for name, (_, _, times) in runs.items()}

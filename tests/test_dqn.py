@@ -1,0 +1,261 @@
+"""Double DQN: hand-computed targets, shapes, config, learner, schedules, a learning check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from quaddqn.checkpoint import load_checkpoint, save_checkpoint
+from quaddqn.dqn import DQNConfig, DQNLearner, QNetwork, double_dqn_targets
+from quaddqn.errors import QuaddqnError
+from quaddqn.schedules import crossings, episode_max_steps, linear_epsilon
+
+
+class _Table(nn.Module):
+    """A stand-in Q-network: row ``depth[b, 0, 0, 0]`` of a fixed table of Q-values."""
+
+    def __init__(self, rows) -> None:
+        super().__init__()
+        self.table = torch.tensor(rows, dtype=torch.float32)
+
+    def forward(self, depth, goal=None):
+        return self.table[depth[:, 0, 0, 0].long()]
+
+
+def _states(ids) -> torch.Tensor:
+    depth = torch.zeros(len(ids), 1, 2, 2, dtype=torch.uint8)
+    depth[:, 0, 0, 0] = torch.tensor(ids, dtype=torch.uint8)
+    return depth
+
+
+# Next states 0..2. Online argmax: 1, 2, 0. Target argmax: 0, 2, 1.
+ONLINE = [[1.0, 3.0, 2.0], [0.0, 0.0, 9.0], [7.0, 1.0, 1.0]]
+TARGET = [[5.0, 0.5, 4.0], [1.0, 2.0, 3.0], [-1.0, 2.0, 0.0]]
+BATCH = {
+    "next_state": [0, 1, 2, 2],
+    "reward": [1.0, 0.0, 2.0, -1.0],
+    "terminated": [0.0, 0.0, 1.0, 0.0],
+    "gamma_n": [0.9, 0.81, 0.9, 0.729],  # n = 1, 2, 1, 3 with gamma 0.9
+}
+# y = r + gamma_n (1 - terminated) Q_target(s', argmax_a Q_online(s', a)), by hand:
+EXPECTED_DOUBLE = [1.0 + 0.9 * 0.5, 0.81 * 3.0, 2.0, -1.0 + 0.729 * -1.0]
+# y = r + gamma_n (1 - terminated) max_a Q_target(s', a):
+EXPECTED_PLAIN = [1.0 + 0.9 * 5.0, 0.81 * 3.0, 2.0, -1.0 + 0.729 * 2.0]
+
+
+@pytest.mark.parametrize("double, expected", [(True, EXPECTED_DOUBLE), (False, EXPECTED_PLAIN)])
+def test_targets_on_hand_built_batch(double, expected):
+    y = double_dqn_targets(
+        _Table(ONLINE),
+        _Table(TARGET),
+        torch.tensor(BATCH["reward"]),
+        _states(BATCH["next_state"]),
+        None,
+        torch.tensor(BATCH["terminated"]),
+        torch.tensor(BATCH["gamma_n"]),
+        double=double,
+    )
+    assert y.dtype == torch.float32
+    assert torch.allclose(y, torch.tensor(expected), atol=1e-6)
+
+
+def test_double_target_is_below_plain_max_where_the_argmaxes_differ():
+    args = (
+        torch.tensor(BATCH["reward"]),
+        _states(BATCH["next_state"]),
+        None,
+        torch.tensor(BATCH["terminated"]),
+        torch.tensor(BATCH["gamma_n"]),
+    )
+    double = double_dqn_targets(_Table(ONLINE), _Table(TARGET), *args, double=True)
+    plain = double_dqn_targets(_Table(ONLINE), _Table(TARGET), *args, double=False)
+    # Rows 0 and 3: the online argmax is not the target argmax; rows 1 (same) and 2 (terminal).
+    assert (double[[0, 3]] < plain[[0, 3]]).all()
+    assert torch.equal(double[[1, 2]], plain[[1, 2]])
+
+
+def test_network_shapes_plain_dueling_goal_and_stack():
+    depth = torch.randint(0, 256, (3, 4, 84, 84), dtype=torch.uint8)
+    goal = torch.randn(3, 3)
+    for dueling in (False, True):
+        net = QNetwork(5, in_frames=4, dueling=dueling, goal_dim=3)
+        # 84 -> 20 (8s4) -> 9 (4s2) -> 7 (3s1) -> 5 (3s1): 64 * 5 * 5 image features.
+        assert net.hidden[0].in_features == 64 * 5 * 5 + 3
+        assert net(depth, goal).shape == (3, 5)
+    assert QNetwork(3)(depth[:, :1]).shape == (3, 3)
+    wide = torch.zeros(3, 1, 64, 96, dtype=torch.uint8)
+    assert QNetwork(3, image_hw=(64, 96))(wide).shape == (3, 3)
+
+
+def test_dueling_head_is_value_plus_centred_advantage():
+    torch.manual_seed(0)
+    net = QNetwork(4, dueling=True)
+    depth = torch.randint(0, 256, (2, 1, 84, 84), dtype=torch.uint8)
+    q = net(depth)
+    hidden = net.hidden(net.trunk(depth.float() / 255.0))
+    value, advantage = net.value(hidden), net.head(hidden)
+    assert torch.allclose(q.mean(dim=1, keepdim=True), value, atol=1e-6)
+    assert torch.allclose(q - value, advantage - advantage.mean(dim=1, keepdim=True), atol=1e-6)
+
+
+def test_goal_fusion_uses_the_goal():
+    torch.manual_seed(0)
+    net = QNetwork(5, goal_dim=3)
+    depth = torch.randint(0, 256, (1, 1, 84, 84), dtype=torch.uint8)
+    near, far = torch.tensor([[1.0, 1.0, 0.0]]), torch.tensor([[9.0, 0.0, 1.0]])
+    assert not torch.allclose(net(depth, near), net(depth, far))
+    with pytest.raises(ValueError, match="goal of size 3"):
+        net(depth)
+
+
+def test_input_is_scaled_from_uint8():
+    torch.manual_seed(0)
+    net = QNetwork(2)
+    white = torch.full((1, 1, 84, 84), 255, dtype=torch.uint8)
+    by_hand = net.head(net.hidden(net.trunk(torch.ones(1, 1, 84, 84))))
+    assert torch.allclose(net(white), by_hand, atol=1e-6)
+
+
+def test_config_round_trip_and_refusals():
+    config = DQNConfig(lr=3e-4, n_step=3, eps_fraction=0.2, dueling=True)
+    data = config.to_dict()
+    assert all(isinstance(v, bool | int | float | type(None)) for v in data.values())
+    assert DQNConfig.from_dict(data) == config
+    assert DQNConfig.from_dict({"lr": 1}).lr == 1.0  # an int is fine for a float
+    with pytest.raises(QuaddqnError, match=r"run\.toml: learning_rate: unknown key"):
+        DQNConfig.from_dict({"learning_rate": 1e-3}, source="run.toml")
+    with pytest.raises(QuaddqnError, match=r"run\.toml: batch_size: expected int"):
+        DQNConfig.from_dict({"batch_size": 32.5}, source="run.toml")
+    with pytest.raises(QuaddqnError, match=r"dueling: expected bool"):
+        DQNConfig.from_dict({"dueling": 1})
+    with pytest.raises(QuaddqnError, match=r"run\.toml: gamma: out of range"):
+        DQNConfig.from_dict({"gamma": 1.5}, source="run.toml")
+    assert DQNConfig(eps_fraction=0.1).epsilon_decay_steps(200_000) == 20_000
+    assert DQNConfig(eps_decay_steps=123).epsilon_decay_steps(200_000) == 123
+
+
+def _small_config(**overrides) -> DQNConfig:
+    return DQNConfig(**{"hidden": 64, "lr": 1e-3, "seed": 1, **overrides})
+
+
+def _obs(n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {
+        "depth": rng.integers(0, 256, (n, 1, 84, 84), dtype=np.uint8),
+        "goal": rng.normal(size=(n, 3)).astype(np.float32),
+    }
+
+
+def test_act_is_epsilon_greedy_and_reproducible():
+    learner = DQNLearner(5, _small_config())
+    obs = _obs(64)
+    greedy = learner.q_values(obs).argmax(axis=1)
+    assert np.array_equal(learner.act(obs, 0.0, np.random.default_rng(0)), greedy)
+    random = learner.act(obs, 1.0, np.random.default_rng(0))
+    reference = np.random.default_rng(0)
+    reference.random(64)  # act draws the explore coins first, then the random actions
+    assert np.array_equal(random, reference.integers(0, 5, 64))
+    a = learner.act(obs, 0.5, np.random.default_rng(7))
+    b = learner.act(obs, 0.5, np.random.default_rng(7))
+    assert np.array_equal(a, b) and a.dtype == np.int64 and a.shape == (64,)
+
+
+def _chain_batch():
+    """A 2-state chain with known Q*: actions 0 "stay-ish" and 1 "advance".
+
+    s0 -a0-> s0 (r 0), s0 -a1-> s1 (r 0), s1 -a0-> s0 (r 0), s1 -a1-> end (r 1).
+    With gamma 0.5: V(s1) = 1, V(s0) = 0.5, so Q* = [[0.25, 0.5], [0.25, 1.0]].
+    """
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (2, 1, 84, 84), dtype=np.uint8)
+    state, action, nxt = [0, 0, 1, 1], [0, 1, 0, 1], [0, 1, 0, 0]
+    batch = {
+        "depth": frames[state],
+        "next_depth": frames[nxt],
+        "goal": np.zeros((4, 3), np.float32),
+        "next_goal": np.zeros((4, 3), np.float32),
+        "action": np.array(action),
+        "reward": np.array([0.0, 0.0, 0.0, 1.0], np.float32),
+        "terminated": np.array([0.0, 0.0, 0.0, 1.0], np.float32),
+        "discount": np.full(4, 0.5, np.float32),
+    }
+    return frames, batch, np.array([[0.25, 0.5], [0.25, 1.0]])
+
+
+@pytest.mark.parametrize("bf16", [False, True])
+def test_learns_the_analytic_q_of_a_two_state_chain(bf16):
+    frames, batch, q_star = _chain_batch()
+    learner = DQNLearner(2, _small_config(bf16=bf16, gamma=0.5))
+    losses = []
+    for step in range(300):
+        losses.append(learner.update(batch)["td_loss"])
+        if step % 20 == 19:
+            learner.sync_target()
+    q = learner.q_values({"depth": frames, "goal": np.zeros((2, 3), np.float32)})
+    assert np.abs(q - q_star).max() < 0.05
+    assert np.mean(losses[-20:]) < 0.01 * np.mean(losses[:20])
+
+
+def test_sync_target_hard_and_polyak():
+    for tau in (1.0, 0.25):
+        learner = DQNLearner(3, _small_config(tau=tau))
+        before = {k: v.clone() for k, v in learner.target.state_dict().items()}
+        for p in learner.online.parameters():
+            p.data.add_(1.0)
+        learner.sync_target()
+        for key, online in learner.online.state_dict().items():
+            expected = tau * online + (1 - tau) * before[key]
+            assert torch.allclose(learner.target.state_dict()[key], expected, atol=1e-6)
+
+
+def test_state_round_trip_continues_identically(tmp_path):
+    frames, batch, _ = _chain_batch()
+    config = _small_config(gamma=0.5, bf16=False)
+    first = DQNLearner(2, config)
+    for _ in range(3):
+        first.update(batch)
+    save_checkpoint(tmp_path / "l.pt", {"learner": first.state_dict()})
+    state = load_checkpoint(tmp_path / "l.pt")["learner"]
+    # Another seed: only load_state_dict can make the two agree.
+    second = DQNLearner(2, DQNConfig.from_dict({**state["config"], "seed": 99}))
+    second.load_state_dict(state)
+    assert second.updates == 3
+    for _ in range(3):
+        assert first.update(batch) == second.update(batch)
+    for a, b in zip(first.online.parameters(), second.online.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_same_seed_same_network_regardless_of_global_rng():
+    torch.manual_seed(1)
+    a = DQNLearner(5, _small_config(seed=3))
+    torch.manual_seed(2)
+    b = DQNLearner(5, _small_config(seed=3))
+    for pa, pb in zip(a.online.parameters(), b.online.parameters(), strict=True):
+        assert torch.equal(pa, pb)
+
+
+def test_linear_epsilon_at_given_steps():
+    assert linear_epsilon(0, 1.0, 0.1, 1000) == 1.0
+    assert linear_epsilon(500, 1.0, 0.1, 1000) == pytest.approx(0.55)
+    assert linear_epsilon(1000, 1.0, 0.1, 1000) == pytest.approx(0.1)
+    assert linear_epsilon(10**9, 1.0, 0.1, 1000) == pytest.approx(0.1)
+    assert linear_epsilon(5, 1.0, 0.1, 0) == pytest.approx(0.1)
+
+
+def test_episode_length_curriculum():
+    assert episode_max_steps(0) == 1000
+    assert episode_max_steps(10) == 1200  # the paper's 1000 + 20 per episode
+    assert episode_max_steps(100, base=200, slope=5, cap=500) == 500
+    assert episode_max_steps(7, base=300, slope=0) == 300
+
+
+def test_crossings_count_events_of_a_batched_counter():
+    assert crossings(0, 4, 4) == 1
+    assert crossings(3, 4, 4) == 1
+    assert crossings(4, 7, 4) == 0
+    assert crossings(0, 16, 4) == 4  # 16 drones stepping at once: 4 events of "every 4 steps"
+    assert crossings(10, 10, 4) == 0
+    assert crossings(0, 100, 0) == 0
