@@ -57,7 +57,7 @@ class Routes:
 
     ``waypoints`` ``(N, R, 3)`` (checkpoints then the goal), ``radii`` ``(N, R)``, ``count``
     ``(N,)``, ``next`` ``(N,)`` the index of the next waypoint, ``beyond`` ``(N, R)`` the route
-    length (m) from waypoint ``k`` to the last one, ``origin`` ``(N, 3)`` the start.
+    length (m) from waypoint ``k`` to the last one, ``origin`` ``(N, 3)`` the start, ``straight_m`` ``(N,)`` the straight start--goal distance.
     """
 
     def __init__(self, n: int, capacity: int) -> None:
@@ -69,6 +69,7 @@ class Routes:
         self.beyond = np.zeros((n, r))
         self.origin = np.zeros((n, 3))
         self.start_to_go = np.zeros(n)
+        self.straight_m = np.zeros(n)
 
     def set(
         self,
@@ -84,6 +85,7 @@ class Routes:
             self.next[i] = 0
             self.origin[i] = start
             self.start_to_go[i] = 0.0
+            self.straight_m[i] = 0.0
             return
         points = np.vstack([checkpoints[:, :3], goal[None, :]])
         radii = np.append(checkpoints[:, 3], goal_radius_m)
@@ -98,6 +100,7 @@ class Routes:
         self.beyond[i, :k] = np.append(np.cumsum(segments[::-1])[::-1], 0.0)
         self.origin[i] = start
         self.start_to_go[i] = self.to_go(start[None, :], np.array([i]))[0]
+        self.straight_m[i] = float(np.linalg.norm(goal - start))
 
     def has_goal(self, idx: np.ndarray) -> np.ndarray:
         """Whether drones ``idx`` have a goal."""
