@@ -336,10 +336,11 @@ class DQNLearner:
         return {"td_loss": float(loss.detach()), "q_values": float(q.detach().mean())}
 
     @torch.no_grad()
-    def sync_target(self) -> None:
+    def sync_target(self, tau: float | None = None) -> None:
         """Move the target network towards the online one: a copy if ``tau`` is 1, else
-        ``target = tau * online + (1 - tau) * target`` (Polyak)."""
-        tau = self.config.tau
+        ``target = tau * online + (1 - tau) * target`` (Polyak). ``tau`` defaults to the
+        config's; pass 1.0 for a hard copy (e.g. after loading pretrained weights)."""
+        tau = self.config.tau if tau is None else tau
         pairs = zip(
             self.target.state_dict().values(), self.online.state_dict().values(), strict=True
         )

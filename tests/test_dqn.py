@@ -10,6 +10,7 @@ from torch import nn
 from quaddqn.checkpoint import load_checkpoint, save_checkpoint
 from quaddqn.dqn import DQNConfig, DQNLearner, QNetwork, double_dqn_targets
 from quaddqn.errors import QuaddqnError
+from quaddqn.memory import ReplayMemory
 from quaddqn.schedules import crossings, episode_max_steps, linear_epsilon
 
 
@@ -208,6 +209,41 @@ def test_sync_target_hard_and_polyak():
         for key, online in learner.online.state_dict().items():
             expected = tau * online + (1 - tau) * before[key]
             assert torch.allclose(learner.target.state_dict()[key], expected, atol=1e-6)
+
+
+def test_sync_target_hard_copy_on_request():
+    learner = DQNLearner(3, _small_config(tau=0.1))
+    for p in learner.online.parameters():
+        p.data.add_(1.0)
+    learner.sync_target(1.0)
+    for a, b in zip(learner.online.parameters(), learner.target.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_update_takes_a_replay_memory_batch():
+    config = _small_config(frame_stack=2, n_step=3, dueling=True, fuse_goal=False)
+    memory = ReplayMemory(200, n_envs=2, frame_stack=2, n_step=3, gamma=config.gamma)
+    rng = np.random.default_rng(0)
+    obs = _obs(2)
+    stacked = np.repeat(obs["depth"], 2, axis=1)
+    memory.start(stacked, obs["goal"])
+    for step in range(12):
+        done = np.array([step % 5 == 4, False])
+        memory.add(
+            rng.integers(0, 5, 2),
+            rng.normal(size=2),
+            done,
+            np.zeros(2, dtype=bool),
+            stacked,
+            obs["goal"],
+        )
+        if done.any():
+            memory.start(stacked[done], obs["goal"][done], envs=np.flatnonzero(done))
+    learner = DQNLearner(5, config)
+    assert learner.goal_dim == 0
+    result = learner.update(memory.sample(8, rng))
+    assert set(result) == {"td_loss", "q_values"}
+    assert all(isinstance(v, float) and np.isfinite(v) for v in result.values())
 
 
 def test_state_round_trip_continues_identically(tmp_path):
