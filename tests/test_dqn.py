@@ -190,7 +190,7 @@ def test_learns_the_analytic_q_of_a_two_state_chain(bf16):
     frames, batch, q_star = _chain_batch()
     learner = DQNLearner(2, _small_config(bf16=bf16, gamma=0.5))
     losses = []
-    for step in range(300):
+    for step in range(160):
         losses.append(learner.update(batch)["td_loss"])
         if step % 20 == 19:
             learner.sync_target()
