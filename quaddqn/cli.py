@@ -100,12 +100,21 @@ def bench_render() -> None:
     _not_built("bench render")
 
 
-@bench.command(
-    name="physics", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+@bench.command(name="physics")
+@click.option("--drones", default=1024, show_default=True, help="Drones flown at once.")
+@click.option(
+    "--seconds", default=2.0, show_default=True, help="Simulated seconds each drone flies."
 )
-def bench_physics() -> None:
-    """Drone-substeps per second of the physics and flight controller (not built yet)."""
-    _not_built("bench physics")
+@click.option("--arena", "arena_name", default="blocks", show_default=True, help="Arena.")
+@click.option("--zone", default=None, help="Zone of the arena (default: its default zone).")
+@_json_option
+def bench_physics(
+    drones: int, seconds: float, arena_name: str, zone: str | None, json_path: Path | None
+) -> None:
+    """Drone-substeps per second of the physics, flight controller and collision checks."""
+    from quaddqn.bench.physics import run
+
+    _bench_report(run(drones=drones, seconds=seconds, arena=arena_name, zone=zone), json_path)
 
 
 @bench.command(

@@ -284,3 +284,14 @@ def test_wind_follows_its_stationary_law_across_calls(one_thread):
     wind = ctrl[:, C.C_WIND : C.C_WIND + 3]
     expected = 1.5 * np.sqrt(1 - np.exp(-2 * 5.0)) * C.WIND_AXIS_SCALE
     np.testing.assert_allclose(wind.std(axis=0), expected, rtol=0.06)
+
+
+def test_bench_physics_reports_its_figures():
+    from quaddqn.bench.physics import run
+
+    result = run(drones=4, seconds=0.2, arena="wobbles", zone="A")
+    assert result["threads"] >= 1 and result["calls"] == 2
+    assert result["substeps_per_s"] > 0 and result["reference_substeps_per_s"] > 0
+    assert result["substeps_per_s_per_thread"] * result["threads"] == pytest.approx(
+        result["substeps_per_s"]
+    )
