@@ -8,10 +8,20 @@ import torch
 from torch import nn
 
 from quaddqn.checkpoint import load_checkpoint, save_checkpoint
-from quaddqn.dqn import DQNConfig, DQNLearner, QNetwork, double_dqn_targets
+from quaddqn.dqn import DQNConfig, DQNLearner, QNetwork, double_dqn_targets, measure_update_ms
 from quaddqn.errors import QuaddqnError
 from quaddqn.memory import ReplayMemory
 from quaddqn.schedules import crossings, episode_max_steps, linear_epsilon
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """One intra-op thread: the suite runs one worker a core, and oversubscribed OpenMP threads
+    spin-wait each other into 10-100x slowdowns on a shared machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 class _Table(nn.Module):
@@ -295,3 +305,10 @@ def test_crossings_count_events_of_a_batched_counter():
     assert crossings(0, 16, 4) == 4  # 16 drones stepping at once: 4 events of "every 4 steps"
     assert crossings(10, 10, 4) == 0
     assert crossings(0, 100, 0) == 0
+
+
+def test_update_timing_helper_runs_every_variant():
+    # Runs the helper behind the fp32/bf16 comparison once; the figures themselves are not tested.
+    result = measure_update_ms(batch_size=2, repeats=1)
+    assert set(result) == {"fp32_ms", "fp32_channels_last_ms", "bf16_channels_last_ms"}
+    assert all(v > 0 for v in result.values())
