@@ -200,12 +200,70 @@ def arena_export(name: str, zone: str | None, out: Path) -> None:
     click.echo(f"wrote {out} ({len(mesh.faces)} triangles)")
 
 
-@arena.command(
-    name="depth", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+@arena.command(name="depth")
+@click.argument("name")
+@click.option("--zone", "zone", default=None, help="Zone to render (default: the default zone).")
+@click.option("--pose", required=True, help="Camera pose X,Y,Z,YAW_DEG (m, m, m, degrees).")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="FILE.png (a picture with a colour scale) or FILE.npy (the (H, W) float32 depth in m).",
 )
-def arena_depth() -> None:
-    """Render one depth frame from a pose (not built yet)."""
-    _not_built("arena depth")
+@click.option("--planar", is_flag=True, help="Planar depth (along the optical axis).")
+@click.option(
+    "--rig",
+    type=click.Choice(["front", "wide"]),
+    default="front",
+    show_default=True,
+    help="One front camera, or left|front|right side by side.",
+)
+def arena_depth(name: str, zone: str | None, pose: str, out: Path, planar: bool, rig: str) -> None:
+    """Render the depth frame the drone's camera sees in arena NAME from a level pose."""
+    import math
+
+    import numpy as np
+
+    from quaddqn import arena as arenas
+    from quaddqn.raycast import Camera, render_scene
+
+    suffix = out.suffix.lower()
+    if suffix not in (".png", ".npy"):
+        raise QuaddqnError(f"{out}: --out: unknown depth format {out.suffix!r} (use .png or .npy)")
+    try:
+        x, y, z, yaw_deg = (float(part) for part in pose.split(","))
+    except ValueError:
+        raise QuaddqnError(f"--pose: expected X,Y,Z,YAW_DEG (4 numbers), got {pose!r}") from None
+    if not all(math.isfinite(v) for v in (x, y, z, yaw_deg)):
+        raise QuaddqnError(f"--pose: must be finite numbers, got {pose!r}")
+    loaded = arenas.load(name)
+    scene = loaded.zone(zone).scene
+    camera = Camera(planar=planar, rig=rig)
+    yaw = math.radians(yaw_deg)
+    depth = render_scene(scene, [x, y, z], [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)], camera)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        if suffix == ".npy":
+            np.save(out, depth)
+        else:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot as plt
+
+            fig, ax = plt.subplots(figsize=(2.0 + 4.0 * depth.shape[1] / depth.shape[0], 4.0))
+            shown = ax.imshow(depth, cmap="viridis_r", vmin=0.0, vmax=camera.max_range_m)
+            fig.colorbar(shown, ax=ax, label="planar depth (m)" if planar else "depth (m)")
+            ax.set_title(f"{loaded.name} {loaded.zone(zone).name} at {pose}", fontsize=9)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            fig.savefig(out, dpi=100, bbox_inches="tight")
+            plt.close(fig)
+    except OSError as exc:
+        raise QuaddqnError(f"{out}: --out: cannot write: {exc.strerror}") from None
+    height, width = depth.shape
+    click.echo(f"wrote {out} ({height}x{width}, {depth.min():.2f} to {depth.max():.2f} m)")
+
 
 
 if __name__ == "__main__":
