@@ -15,6 +15,7 @@ from quaddqn.errors import QuaddqnError
 
 EXIT_USAGE = 2
 EXIT_NOT_BUILT = 3
+EXIT_INTERRUPTED = 130
 
 
 class _Group(click.Group):
@@ -26,6 +27,9 @@ class _Group(click.Group):
         except QuaddqnError as exc:
             click.echo(f"quaddqn: error: {exc}", err=True)
             ctx.exit(EXIT_USAGE)
+        except KeyboardInterrupt:
+            click.echo("quaddqn: interrupted", err=True)
+            ctx.exit(EXIT_INTERRUPTED)
 
 
 def _not_built(what: str) -> None:
@@ -41,31 +45,298 @@ def main() -> None:
 
 # ---------------------------------------------------------------- learning jobs
 
-
-@main.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
-def train() -> None:
-    """Train a Double DQN agent on an arena zone (not built yet)."""
-    _not_built("train")
-
-
-@main.command(
-    name="eval", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+_arena_option = click.option("--arena", default=None, help="Built-in arena name or a path.")
+_zone_option = click.option(
+    "--zone", default=None, help="Zone, a list (A,B) or 'all' (random per episode)."
 )
-def evaluate() -> None:
-    """Evaluate a checkpoint or a baseline policy (not built yet)."""
-    _not_built("eval")
 
 
-@main.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
-def replay() -> None:
-    """Render an episode of a checkpoint or policy to GIF/MP4 (not built yet)."""
-    _not_built("replay")
+def _deep_merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
-@main.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
-def plot() -> None:
-    """Plot a run folder's learning curves and the paper's figures (not built yet)."""
-    _not_built("plot")
+def _device(name: str) -> str:
+    if name == "auto":
+        import torch
+
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise QuaddqnError("--device: cuda is not available on this machine")
+    return name
+
+
+@main.command()
+@_arena_option
+@_zone_option
+@click.option(
+    "--episodes",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Finished episodes to train for (default 1000).",
+)
+@click.option(
+    "--steps",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Env steps to train for, summed over drones.",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--run-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Run folder (default runs/ARENA-ZONE-seedS-TIME).",
+)
+@click.option(
+    "--config",
+    "config_file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="TOML file with [env], [dqn] and [run] tables.",
+)
+@click.option(
+    "--resume",
+    "resume_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Continue the run in this folder where it stopped.",
+)
+@click.option(
+    "--init",
+    "init_ckpt",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Start from this checkpoint's network (pretraining).",
+)
+@click.option(
+    "--device", type=click.Choice(["auto", "cpu", "cuda"]), default="cpu", show_default=True
+)
+@click.option(
+    "--num-envs",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Drones collecting in parallel (default 4).",
+)
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def train(
+    arena,
+    zone,
+    episodes,
+    steps,
+    seed,
+    run_dir,
+    config_file,
+    resume_dir,
+    init_ckpt,
+    device,
+    num_envs,
+    quiet,
+) -> None:
+    """Train a Double DQN agent on an arena zone."""
+    import time
+
+    from quaddqn import train as training
+
+    if resume_dir is not None:
+        if any(v is not None for v in (arena, zone, config_file, init_ckpt, run_dir, num_envs)):
+            raise QuaddqnError(
+                "--resume: continues with the run's own config; give only "
+                "--episodes/--steps to extend its budget"
+            )
+        trainer = training.resume(resume_dir, episodes=episodes, steps=steps)
+        click.echo(
+            f"resuming {resume_dir} at episode {trainer.episodes}, step {trainer.global_step}"
+        )
+    else:
+        data = training.TrainConfig().to_dict()
+        if config_file is not None:
+            data = _deep_merge(data, training.load_config_file(config_file))
+        if arena is not None:
+            data["env"]["arena"] = arena
+        if zone is not None:
+            data["env"]["zone"] = zone
+        if episodes is not None or steps is not None:
+            data["run"]["episodes"] = episodes or 0
+            data["run"]["steps"] = steps or 0
+        if num_envs is not None:
+            data["run"]["num_envs"] = num_envs
+        data["run"]["device"] = _device(device)
+        data["dqn"]["seed"] = seed
+        source = config_file.name if config_file is not None else "config"
+        config = training.TrainConfig.from_dict(data, source=source)
+        if run_dir is None:
+            zone_tag = (config.env.zone or "default").replace(",", "")
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            name = f"{Path(config.env.arena).stem}-{zone_tag}-seed{seed}-{stamp}"
+            run_dir = Path("runs") / name
+        if (run_dir / "resume.pt").exists():
+            raise QuaddqnError(
+                f"{run_dir}: --run-dir: holds a run already; continue it with --resume {run_dir}"
+            )
+        trainer = training.Trainer(config, run_dir, seed=seed, init_checkpoint=init_ckpt)
+        trainer.start()
+        click.echo(f"training in {run_dir}")
+    summary = trainer.run(progress=not quiet)
+    rate = summary["recent_success_rate"]
+    shown = "-" if rate is None else f"{100 * rate:.1f}%"
+    click.echo(
+        f"{'interrupted' if summary['interrupted'] else 'finished'}: "
+        f"{summary['episodes']} episodes, {summary['global_step']} steps, "
+        f"{summary['wall_s']:.0f} s; recent success {shown}; "
+        f"checkpoints in {trainer.run_dir}"
+    )
+    if summary["interrupted"]:
+        click.echo(f"continue with: quaddqn train --resume {trainer.run_dir}")
+        sys.exit(EXIT_INTERRUPTED)
+
+
+def _policy_from(
+    ckpt: Path | None, policy: str | None, arena: str | None, zone: str | None, seed: int
+):
+    """(env config, policy callable, action labels) for a checkpoint or a baseline name."""
+    import numpy as np
+
+    from quaddqn.env import ACTION_SETS, NavConfig
+
+    if (ckpt is None) == (policy is None):
+        raise QuaddqnError("give a checkpoint or --policy, not both and not neither")
+    if ckpt is not None:
+        from quaddqn.agent import load_policy
+
+        config, act = load_policy(ckpt, arena=arena, zone=zone)
+    else:
+        from quaddqn.policies import make_policy
+
+        overrides = {k: v for k, v in (("arena", arena), ("zone", zone)) if v is not None}
+        config = NavConfig.from_dict({**NavConfig().to_dict(), **overrides})
+        act = make_policy(policy, config, np.random.default_rng(seed))
+    actions = ACTION_SETS[config.action_set]
+    labels = [f"{v:+g} {actions.unit}" for v in actions.values_deg]
+    return config, act, labels
+
+
+_policy_option = click.option(
+    "--policy",
+    type=click.Choice(["random", "straight", "reactive"]),
+    default=None,
+    help="Evaluate a baseline instead of a checkpoint.",
+)
+
+
+@main.command(name="eval")
+@click.argument("ckpt", required=False, type=click.Path(dir_okay=False, path_type=Path))
+@_policy_option
+@_arena_option
+@_zone_option
+@click.option("--episodes", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option(
+    "--seed",
+    type=int,
+    default=0,
+    show_default=True,
+    help="Evaluation seed (layouts kept apart from training seeds).",
+)
+@click.option(
+    "--json",
+    "json_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write the summary and every episode here.",
+)
+@click.option(
+    "--record",
+    "record_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Save every episode here for `quaddqn replay`.",
+)
+@click.option("--num-envs", type=click.IntRange(min=1), default=8, show_default=True)
+def evaluate(ckpt, policy, arena, zone, episodes, seed, json_path, record_dir, num_envs) -> None:
+    """Evaluate checkpoint CKPT (or --policy) on held-out episodes."""
+    import json
+
+    from quaddqn.bench import write_json
+    from quaddqn.evaluate import format_table, run_episodes, summarise
+
+    config, act, _ = _policy_from(ckpt, policy, arena, zone, seed)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+    rows = run_episodes(config, act, episodes, seed=seed, num_envs=num_envs, record_dir=record_dir)
+    summary = summarise(rows)
+    who = str(ckpt) if ckpt is not None else f"policy {policy}"
+    click.echo(f"{who} on {config.arena} zone {config.zone or 'default'}, seed {seed}")
+    click.echo(format_table(summary))
+    if json_path is not None:
+        write_json(json.loads(json.dumps({**summary, "rows": rows}, default=str)), json_path)
+        click.echo(f"wrote {json_path}")
+
+
+@main.command()
+@click.argument("source", required=False, type=click.Path(dir_okay=False, path_type=Path))
+@_policy_option
+@_arena_option
+@_zone_option
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="FILE.gif or FILE.mp4",
+)
+def replay(source, policy, arena, zone, seed, out) -> None:
+    """Draw an episode of SOURCE (a checkpoint, or a recorded .npz) or --policy to GIF/MP4."""
+    import tempfile
+
+    from quaddqn.evaluate import run_episodes
+    from quaddqn.playback import check_video_path, write_video
+    from quaddqn.recording import Recording
+
+    check_video_path(out)
+    labels = None
+    if source is not None and source.suffix == ".npz":
+        if policy is not None:
+            raise QuaddqnError("--policy: give a recording or a policy, not both")
+        recording = Recording.load(source)
+    else:
+        config, act, labels = _policy_from(source, policy, arena, zone, seed)
+        with tempfile.TemporaryDirectory() as tmp:
+            run_episodes(config, act, 1, seed=seed, num_envs=1, record_dir=Path(tmp))
+            recording = Recording.load(Path(tmp) / "episode_0000.npz")
+    frames = write_video(recording, out, labels)
+    click.echo(f"wrote {out} ({frames} frames, {recording.end_reason or 'no end'})")
+
+
+@main.command()
+@click.argument("run_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Folder for the PNGs (default RUN_DIR/plots).",
+)
+@click.option(
+    "--window",
+    type=click.IntRange(min=1),
+    default=50,
+    show_default=True,
+    help="Episodes in the rolling mean.",
+)
+def plot(run_dir, out_dir, window) -> None:
+    """Plot a run's learning curves and the paper's roll/pitch/yaw figures."""
+    from quaddqn.plots import plot_run
+
+    for path in plot_run(run_dir, out_dir, window):
+        click.echo(f"wrote {path}")
 
 
 @main.group(cls=_Group)
@@ -263,7 +534,6 @@ def arena_depth(name: str, zone: str | None, pose: str, out: Path, planar: bool,
         raise QuaddqnError(f"{out}: --out: cannot write: {exc.strerror}") from None
     height, width = depth.shape
     click.echo(f"wrote {out} ({height}x{width}, {depth.min():.2f} to {depth.max():.2f} m)")
-
 
 
 if __name__ == "__main__":

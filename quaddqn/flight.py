@@ -20,6 +20,7 @@ against.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numba import njit, prange
@@ -61,12 +62,24 @@ NOISE_PER_CALL = 6
 
 
 def draw_noise(
-    rng: np.random.Generator, noise: NoiseConfig, n: int, n_substeps: int
+    rng: np.random.Generator | Sequence[np.random.Generator],
+    noise: NoiseConfig,
+    n: int,
+    n_substeps: int,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Standard normals for one call: ``(n, NOISE_PER_CALL)`` then ``(n, n_substeps,
-    NOISE_PER_SUBSTEP)``, drawn in that order; empty arrays (nothing drawn) with noise off."""
+    NOISE_PER_SUBSTEP)``, drawn in that order; empty arrays (nothing drawn) with noise off.
+
+    ``rng`` may be one generator per drone: drone ``i`` then draws only from ``rng[i]``, so its
+    rollout does not depend on how many drones fly beside it.
+    """
     if not noise.active:
         return np.zeros((0, NOISE_PER_CALL)), np.zeros((0, 0, NOISE_PER_SUBSTEP))
+    if not isinstance(rng, np.random.Generator):
+        if len(rng) != n:
+            raise ValueError(f"need one generator per drone ({n}), got {len(rng)}")
+        parts = [draw_noise(g, noise, 1, n_substeps) for g in rng]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
     per_call = rng.standard_normal((n, NOISE_PER_CALL))
     per_substep = rng.standard_normal((n, n_substeps, NOISE_PER_SUBSTEP))
     return per_call, per_substep
@@ -208,7 +221,7 @@ def fly(
     params: QuadParams,
     controller: ControllerConfig,
     noise: NoiseConfig,
-    rng: np.random.Generator,
+    rng: np.random.Generator | Sequence[np.random.Generator],
     n_substeps: int,
     dt_s: float,
     active: np.ndarray | None = None,

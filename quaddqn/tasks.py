@@ -57,7 +57,8 @@ class Routes:
 
     ``waypoints`` ``(N, R, 3)`` (checkpoints then the goal), ``radii`` ``(N, R)``, ``count``
     ``(N,)``, ``next`` ``(N,)`` the index of the next waypoint, ``beyond`` ``(N, R)`` the route
-    length (m) from waypoint ``k`` to the last one, ``origin`` ``(N, 3)`` the start, ``straight_m`` ``(N,)`` the straight start--goal distance.
+    length (m) from waypoint ``k`` to the last one, ``origin`` ``(N, 3)`` the start,
+    ``straight_m`` ``(N,)`` the straight start--goal distance.
     """
 
     def __init__(self, n: int, capacity: int) -> None:

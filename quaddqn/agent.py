@@ -1,0 +1,61 @@
+"""A trained policy from a checkpoint alone: what ``eval`` and ``replay`` fly."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from quaddqn.checkpoint import load_checkpoint
+from quaddqn.dqn import DQNConfig, DQNLearner
+from quaddqn.env import ACTION_SETS, NavConfig
+from quaddqn.errors import QuaddqnError
+
+POLICY_KIND = "quaddqn-policy"
+
+
+def load_policy(
+    path: Path, arena: str | None = None, zone: str | None = None
+) -> tuple[NavConfig, Callable[[dict[str, np.ndarray]], np.ndarray]]:
+    """The env config recorded in checkpoint ``path`` (arena/zone replaced if given) and its
+    greedy policy. The checkpoint is loaded with ``weights_only=True``: it cannot run code."""
+    path = Path(path)
+    payload = load_checkpoint(path, required=("kind", "config", "model"))
+    if payload["kind"] != POLICY_KIND:
+        raise QuaddqnError(
+            f"{path}: kind: {payload['kind']!r} is not a policy checkpoint "
+            f"(use latest.pt or best.pt)"
+        )
+    config = payload["config"]
+    if not isinstance(config, dict) or "env" not in config or "dqn" not in config:
+        raise QuaddqnError(f"{path}: config: missing its env or dqn table")
+    env_data = dict(config["env"])
+    if arena is not None:
+        env_data["arena"] = arena
+    if zone is not None:
+        env_data["zone"] = zone
+    env_config = NavConfig.from_dict(env_data, source=f"{path.name}: config.env")
+    dqn_config = DQNConfig.from_dict(config["dqn"], source=f"{path.name}: config.dqn")
+    n_actions = len(ACTION_SETS[env_config.action_set].values_deg)
+    learner = DQNLearner(n_actions, dqn_config, image_hw=(env_config.height, _width(env_config)))
+    try:
+        learner.online.load_state_dict(payload["model"])
+    except (RuntimeError, KeyError, TypeError) as exc:
+        first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+        raise QuaddqnError(
+            f"{path}: model: does not fit the network its config describes ({first})"
+        ) from None
+    learner.online.eval()
+
+    def act(obs: dict[str, np.ndarray]) -> np.ndarray:
+        q = learner.q_values(obs)
+        if not np.all(np.isfinite(q)):
+            raise QuaddqnError(f"{path}: model: the network outputs non-finite Q-values")
+        return q.argmax(axis=1).astype(np.int64)
+
+    return env_config, act
+
+
+def _width(config: NavConfig) -> int:
+    return config.width * (3 if config.camera_rig == "wide" else 1)

@@ -1,0 +1,251 @@
+"""``quaddqn eval``: fly a policy over fixed evaluation episodes and summarise them.
+
+Episode ``j`` of an evaluation with seed ``s`` is reset with :func:`eval_seed` ``(s, j)``, a range
+kept apart from training seeds, so results do not depend on how many drones fly at once and no
+evaluation layout is one that training saw.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from quaddqn.env import NavConfig, NavVectorEnv, euler_angles
+from quaddqn.recording import Recording
+from quaddqn.scene import Scene
+from quaddqn.tasks import END_COLLISION, END_GOAL, END_TIME_LIMIT
+
+#: Evaluation seeds start here; training seeds stay below it.
+EVAL_SEED_BASE = 1_000_000_000
+
+Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
+
+SUMMARY_KEYS = (
+    "episodes",
+    "success_rate",
+    "collision_rate",
+    "timeout_rate",
+    "mean_return",
+    "mean_length",
+    "mean_path_ratio",
+)
+
+
+def eval_seed(seed: int, episode: int) -> int:
+    """The reset seed of evaluation episode ``episode`` for evaluation seed ``seed``."""
+    return EVAL_SEED_BASE + seed * 100_000 + episode
+
+
+def run_episodes(
+    config: NavConfig,
+    policy: Policy,
+    episodes: int,
+    seed: int = 0,
+    num_envs: int = 8,
+    record_dir: Path | None = None,
+    on_episode: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """Fly ``episodes`` episodes of ``policy``; one row of plain numbers per episode, in order."""
+    n = max(1, min(num_envs, episodes))
+    env = NavVectorEnv(n, config, autoreset=False)
+    sim = env.sim
+    slot_episode = np.full(n, -1, dtype=np.int64)
+    next_episode = 0
+    rows: dict[int, dict] = {}
+    stats = [_Stats() for _ in range(n)]
+    recordings: list[Recording | None] = [None] * n
+    obs = None
+
+    def start(mask: np.ndarray) -> dict:
+        nonlocal next_episode
+        seeds: list[int | None] = [None] * n
+        for i in np.flatnonzero(mask):
+            if next_episode < episodes:
+                slot_episode[i] = next_episode
+                seeds[i] = eval_seed(seed, next_episode)
+                next_episode += 1
+            else:
+                slot_episode[i] = -1
+                seeds[i] = eval_seed(seed, episodes + int(i))  # idle slot: keep it sane
+        new_obs, _ = env.reset(seed=seeds, options={"reset_mask": mask})
+        for i in np.flatnonzero(mask):
+            stats[i] = _Stats()
+            if record_dir is not None and slot_episode[i] >= 0:
+                recordings[i] = _new_recording(env, int(i))
+        return new_obs
+
+    obs = start(np.ones(n, dtype=bool))
+    while len(rows) < episodes:
+        actions = np.asarray(policy(obs), dtype=np.int64)
+        obs, reward, terminated, truncated, info = env.step(actions)
+        roll, _, yaw = euler_angles(sim.state[:, 6:10])
+        command = np.abs(sim.action_values[actions])
+        for i in range(n):
+            if slot_episode[i] < 0:
+                continue
+            stats[i].add(
+                float(reward[i]),
+                abs(math.degrees(roll[i])),
+                bool(command[i] >= sim.max_command - 1e-9),
+            )
+            if recordings[i] is not None:
+                recordings[i].add(
+                    sim.state[i, 0:3],
+                    float(yaw[i]),
+                    _depth_m(env, i),
+                    int(actions[i]),
+                    float(reward[i]),
+                )
+        done = terminated | truncated
+        for i in np.flatnonzero(done):
+            if slot_episode[i] < 0:
+                continue
+            row = _row(
+                int(slot_episode[i]), eval_seed(seed, int(slot_episode[i])), info, int(i), stats[i]
+            )
+            rows[row["episode"]] = row
+            if recordings[i] is not None:
+                recordings[i].end_reason = row["end_reason"]
+                recordings[i].save(Path(record_dir) / f"episode_{row['episode']:04d}.npz")
+            if on_episode is not None:
+                on_episode(row)
+        if done.any():
+            obs = start(done)
+    return [rows[j] for j in range(episodes)]
+
+
+class _Stats:
+    def __init__(self) -> None:
+        self.ret, self.max_roll_deg, self.sharp, self.steps = 0.0, 0.0, 0, 0
+
+    def add(self, reward: float, roll_deg: float, sharp: bool) -> None:
+        self.ret += reward
+        self.max_roll_deg = max(self.max_roll_deg, roll_deg)
+        self.sharp += int(sharp)
+        self.steps += 1
+
+
+def _row(episode: int, seed: int, info: dict, i: int, stats: _Stats) -> dict:
+    straight = float(info["straight_m"][i])
+    path = float(info["path_length_m"][i])
+    success = bool(info["is_success"][i])
+    return {
+        "episode": episode,
+        "seed": seed,
+        "zone": str(info["zone"][i]),
+        "return": stats.ret,
+        "length": int(info["episode_step"][i]),
+        "success": success,
+        "collision": bool(info["collision"][i]),
+        "end_reason": str(info["end_reason"][i]),
+        "checkpoints": int(info["checkpoints_reached"][i]),
+        "path_length_m": path,
+        "straight_m": straight,
+        "path_ratio": path / straight if success and straight > 0 else float("nan"),
+        "min_clearance_m": float(info["min_clearance_m"][i]),
+        "max_abs_roll_deg": stats.max_roll_deg,
+        "sharp_share": stats.sharp / max(stats.steps, 1),
+    }
+
+
+def summarise(rows: list[dict]) -> dict:
+    """The summary of episode rows: the keys of :data:`SUMMARY_KEYS`, then per-zone rates."""
+
+    def mean(values):
+        values = [v for v in values if not math.isnan(v)]
+        return float(np.mean(values)) if values else None
+
+    n = len(rows)
+    reasons = [r["end_reason"] for r in rows]
+    summary = {
+        "episodes": n,
+        "success_rate": sum(r == END_GOAL for r in reasons) / n if n else None,
+        "collision_rate": sum(r == END_COLLISION for r in reasons) / n if n else None,
+        "timeout_rate": sum(r == END_TIME_LIMIT for r in reasons) / n if n else None,
+        "mean_return": mean([r["return"] for r in rows]),
+        "mean_length": mean([float(r["length"]) for r in rows]),
+        "mean_path_ratio": mean([r["path_ratio"] for r in rows]),
+        "other_end_rate": sum(r not in (END_GOAL, END_COLLISION, END_TIME_LIMIT) for r in reasons)
+        / n
+        if n
+        else None,
+        "mean_checkpoints": mean([float(r["checkpoints"]) for r in rows]),
+        "mean_max_abs_roll_deg": mean([r["max_abs_roll_deg"] for r in rows]),
+        "mean_sharp_share": mean([r["sharp_share"] for r in rows]),
+    }
+    zones = sorted({r["zone"] for r in rows})
+    if len(zones) > 1:
+        summary["by_zone"] = {
+            z: {
+                k: v
+                for k, v in summarise([r for r in rows if r["zone"] == z]).items()
+                if k != "by_zone"
+            }
+            for z in zones
+        }
+    return summary
+
+
+def _depth_m(env: NavVectorEnv, i: int) -> np.ndarray:
+    sim = env.sim
+    idx = np.array([i])
+    return sim.renderer.render(idx, sim.state[idx, 0:3], sim.state[idx, 6:10])[0]
+
+
+def _new_recording(env: NavVectorEnv, i: int) -> Recording:
+    sim = env.sim
+    routes = sim.routes
+    k = int(routes.count[i])
+    goal = routes.waypoints[i, k - 1].copy() if k else None
+    checkpoints = np.hstack(
+        [routes.waypoints[i, : max(k - 1, 0)], routes.radii[i, : max(k - 1, 0), None]]
+    )
+    scene: Scene = sim.batch.scene(i)
+    rec = Recording(
+        scene=scene,
+        goal=goal,
+        checkpoints=checkpoints,
+        control_period_s=sim.config.control_period_s,
+        max_range_m=sim.config.max_range_m,
+        zone=sim.zone_names[sim.zone_of[i]],
+    )
+    _, _, yaw = euler_angles(sim.state[i : i + 1, 6:10])
+    rec.add(sim.state[i, 0:3], float(yaw[0]), _depth_m(env, i), -1, 0.0)
+    return rec
+
+
+def format_table(summary: dict) -> str:
+    """A small plain-text table of a summary (per zone if it has several)."""
+    cols = (
+        "episodes",
+        "success_rate",
+        "collision_rate",
+        "timeout_rate",
+        "mean_return",
+        "mean_length",
+        "mean_path_ratio",
+    )
+    head = ["zone"] + [c.replace("_rate", "").replace("mean_", "") for c in cols]
+    lines = [head]
+    groups = dict(summary.get("by_zone", {}))
+    groups["all"] = summary
+    for zone, s in groups.items():
+        cells = [zone]
+        for c in cols:
+            v = s.get(c)
+            if v is None:
+                cells.append("-")
+            elif c.endswith("_rate"):
+                cells.append(f"{100 * v:.1f}%")
+            elif isinstance(v, float):
+                cells.append(f"{v:.2f}")
+            else:
+                cells.append(str(v))
+        lines.append(cells)
+    widths = [max(len(row[j]) for row in lines) for j in range(len(head))]
+    return "\n".join(
+        "  ".join(cell.rjust(w) for cell, w in zip(row, widths, strict=True)) for row in lines
+    )

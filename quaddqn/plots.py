@@ -1,0 +1,136 @@
+"""``quaddqn plot``: the paper's figures from a run's ``metrics.csv``.
+
+Average reward, episode length, and roll, pitch and yaw against episode (the paper's Figs. 8-12
+and 14-15), plus the rolling success rate and the share of sharp turn commands.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from quaddqn.errors import QuaddqnError  # noqa: E402
+from quaddqn.maps import save_figure  # noqa: E402
+
+FIGURES = ("reward", "length", "success", "roll", "pitch", "yaw", "sharp")
+
+
+def read_metrics(path: Path) -> dict[str, np.ndarray]:
+    """Columns of a ``metrics.csv`` as arrays (numbers where they parse)."""
+    path = Path(path)
+    try:
+        with open(path, newline="") as handle:
+            rows = list(csv.DictReader(handle))
+    except FileNotFoundError:
+        raise QuaddqnError(f"{path}: no such file (is this a run folder?)") from None
+    if not rows:
+        raise QuaddqnError(f"{path}: no finished episodes yet")
+    columns: dict[str, np.ndarray] = {}
+    for key in rows[0]:
+        values = [row[key] for row in rows]
+        try:
+            columns[key] = np.array([float(v) for v in values])
+        except ValueError:
+            columns[key] = np.array(values, dtype=object)
+    return columns
+
+
+def rolling_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """Mean of the last ``window`` values at each point (fewer at the start)."""
+    cumulative = np.cumsum(np.insert(values.astype(np.float64), 0, 0.0))
+    idx = np.arange(1, len(values) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (cumulative[idx] - cumulative[lo]) / (idx - lo)
+
+
+def _figure(x, series, ylabel, title, out: Path, window: int) -> Path:
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for label, values, raw in series:
+        if raw:
+            ax.plot(x, values, lw=0.6, alpha=0.35)
+        ax.plot(x, rolling_mean(values, window), lw=1.8, label=f"{label} (mean of {window})")
+    ax.set_xlabel("episode")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, out)
+    return out
+
+
+def plot_run(run_dir: Path, out_dir: Path | None = None, window: int = 50) -> list[Path]:
+    """Write the figures of :data:`FIGURES` as PNGs; returns their paths."""
+    run_dir = Path(run_dir)
+    m = read_metrics(run_dir / "metrics.csv")
+    out_dir = Path(out_dir) if out_dir is not None else run_dir / "plots"
+    window = max(1, min(window, len(m["episode"])))
+    x = m["episode"]
+    name = run_dir.name
+    return [
+        _figure(
+            x,
+            [("return", m["return"], True)],
+            "episode reward",
+            f"Average reward ({name})",
+            out_dir / "reward.png",
+            window,
+        ),
+        _figure(
+            x,
+            [("length", m["length"], True)],
+            "steps",
+            f"Episode length ({name})",
+            out_dir / "length.png",
+            window,
+        ),
+        _figure(
+            x,
+            [("success", m["success"], False), ("collision", m["collision"], False)],
+            "rate",
+            f"Success and collision ({name})",
+            out_dir / "success.png",
+            window,
+        ),
+        _figure(
+            x,
+            [
+                ("max |roll|", m["roll_max_abs_deg"], True),
+                ("mean |roll|", m["roll_mean_abs_deg"], True),
+            ],
+            "roll (deg)",
+            f"Roll angle vs episode ({name})",
+            out_dir / "roll.png",
+            window,
+        ),
+        _figure(
+            x,
+            [("mean pitch", m["pitch_mean_deg"], True)],
+            "pitch (deg)",
+            f"Pitch angle vs episode ({name})",
+            out_dir / "pitch.png",
+            window,
+        ),
+        _figure(
+            x,
+            [("mean |yaw-rate command|", m["yaw_rate_mean_abs_deg_s"], True)],
+            "deg/s (or deg of roll)",
+            f"Yaw command vs episode ({name})",
+            out_dir / "yaw.png",
+            window,
+        ),
+        _figure(
+            x,
+            [("sharp commands", m["sharp_share"], True)],
+            "share of steps",
+            f"Share of sharpest turn commands ({name})",
+            out_dir / "sharp.png",
+            window,
+        ),
+    ]

@@ -1,0 +1,117 @@
+"""Episode recordings: what ``quaddqn replay`` draws, saved as plain ``.npz`` files.
+
+A recording holds the episode's scene (obstacles at time 0 and their movers), goal and
+checkpoints, and per step the drone's position, yaw, depth frame (metres, float16), action and
+reward. Files load with ``allow_pickle=False``: a recording from a stranger is data, never code.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from quaddqn.errors import QuaddqnError
+from quaddqn.scene import Scene
+
+RECORDING_VERSION = 1
+
+
+@dataclass
+class Recording:
+    """One episode of one drone (see the module docstring); arrays grow with :meth:`add`."""
+
+    scene: Scene
+    goal: np.ndarray | None
+    checkpoints: np.ndarray
+    control_period_s: float
+    max_range_m: float
+    zone: str = ""
+    positions: list = field(default_factory=list)
+    yaws: list = field(default_factory=list)
+    depths: list = field(default_factory=list)
+    actions: list = field(default_factory=list)
+    rewards: list = field(default_factory=list)
+    end_reason: str = ""
+
+    def add(
+        self, position: np.ndarray, yaw_rad: float, depth_m: np.ndarray, action: int, reward: float
+    ) -> None:
+        """Append one step (``action`` -1 and ``reward`` 0 for the first frame)."""
+        self.positions.append(np.asarray(position, dtype=np.float64).copy())
+        self.yaws.append(float(yaw_rad))
+        self.depths.append(np.asarray(depth_m, dtype=np.float16))
+        self.actions.append(int(action))
+        self.rewards.append(float(reward))
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    def save(self, path: Path) -> Path:
+        """Write the recording to ``path`` (``.npz``) atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        arrays = {
+            "version": np.array(RECORDING_VERSION),
+            "bounds": self.scene.bounds,
+            "boxes": self.scene.boxes,
+            "cylinders": self.scene.cylinders,
+            "movers": self.scene.movers,
+            "goal": np.zeros(0) if self.goal is None else np.asarray(self.goal),
+            "checkpoints": self.checkpoints,
+            "control_period_s": np.array(self.control_period_s),
+            "max_range_m": np.array(self.max_range_m),
+            "zone": np.array(self.zone),
+            "end_reason": np.array(self.end_reason),
+            "positions": np.array(self.positions),
+            "yaws": np.array(self.yaws),
+            "depths": np.array(self.depths),
+            "actions": np.array(self.actions),
+            "rewards": np.array(self.rewards),
+        }
+        try:
+            with open(tmp, "wb") as handle:
+                np.savez_compressed(handle, **arrays)
+            os.replace(tmp, path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise QuaddqnError(f"{path}: cannot write: {exc.strerror}") from None
+        return path
+
+    @classmethod
+    def load(cls, path: Path) -> Recording:
+        """Read a recording written by :meth:`save`."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                version = int(data["version"])
+                if version > RECORDING_VERSION:
+                    raise QuaddqnError(
+                        f"{path}: recording version {version} is newer than this "
+                        f"quaddqn reads ({RECORDING_VERSION})"
+                    )
+                goal = data["goal"]
+                rec = cls(
+                    scene=Scene(data["bounds"], data["boxes"], data["cylinders"], data["movers"]),
+                    goal=goal if goal.size else None,
+                    checkpoints=data["checkpoints"],
+                    control_period_s=float(data["control_period_s"]),
+                    max_range_m=float(data["max_range_m"]),
+                    zone=str(data["zone"]),
+                    end_reason=str(data["end_reason"]),
+                )
+                rec.positions = list(data["positions"])
+                rec.yaws = list(data["yaws"])
+                rec.depths = list(data["depths"])
+                rec.actions = list(data["actions"])
+                rec.rewards = list(data["rewards"])
+        except QuaddqnError:
+            raise
+        except FileNotFoundError:
+            raise QuaddqnError(f"{path}: no such recording") from None
+        except (OSError, ValueError, KeyError, EOFError) as exc:
+            raise QuaddqnError(f"{path}: not a quaddqn recording ({exc})") from None
+        return rec

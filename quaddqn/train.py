@@ -1,0 +1,549 @@
+"""``quaddqn train``: Double DQN on a batch of drones, logged, checkpointed, resumable.
+
+The loop reads top to bottom like CleanRL's ``dqn.py``: act epsilon-greedily on N drones, store
+the transitions (true final observations included), and every ``train_freq`` env steps take
+``gradient_steps`` Double DQN updates; sync the target every ``target_update_interval`` env
+steps. Every interval counts env steps summed over all drones and is driven by absolute counters,
+so a resumed run continues its schedules exactly.
+
+A run folder holds:
+
+- ``config.toml`` — the resolved configuration (``--config`` takes the same file);
+- ``metrics.csv`` — one row per finished episode (:data:`METRIC_COLUMNS`);
+- ``tb/`` — TensorBoard scalars (``charts/episodic_return``, ``charts/SPS``,
+  ``losses/td_loss``, ``losses/q_values``, ...);
+- ``latest.pt``, ``best.pt`` — policies (network + config) that ``quaddqn eval`` loads alone;
+- ``resume.pt`` — everything else ``--resume`` needs: target network, optimizer, replay memory,
+  the simulator's state, counters and random states.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+import math
+import os
+import signal
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from quaddqn import config as configs
+from quaddqn.agent import POLICY_KIND
+from quaddqn.checkpoint import (
+    load_checkpoint,
+    numpy_rng_state,
+    save_checkpoint,
+    set_numpy_rng_state,
+    set_torch_rng_state,
+    torch_rng_state,
+)
+from quaddqn.dqn import DQNConfig, DQNLearner
+from quaddqn.env import NavConfig, NavVectorEnv
+from quaddqn.errors import QuaddqnError
+from quaddqn.memory import ReplayMemory, bytes_needed
+from quaddqn.schedules import crossings, linear_epsilon
+
+logger = logging.getLogger(__name__)
+
+RESUME_KIND = "quaddqn-resume"
+METRIC_COLUMNS = (
+    "episode",
+    "global_step",
+    "zone",
+    "return",
+    "length",
+    "success",
+    "collision",
+    "end_reason",
+    "checkpoints",
+    "path_length_m",
+    "min_clearance_m",
+    "roll_mean_abs_deg",
+    "roll_max_abs_deg",
+    "pitch_mean_deg",
+    "yaw_mean_abs_deg",
+    "yaw_rate_mean_abs_deg_s",
+    "sharp_share",
+    "epsilon",
+    "wall_s",
+)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """The budget and bookkeeping of a run (the env and learner have their own configs)."""
+
+    num_envs: int = 4  # drones collecting in parallel
+    episodes: int = 1000  # stop after this many finished episodes (0: no episode limit) ...
+    steps: int = 0  # ... or this many env steps summed over drones (0: none), whichever first
+    checkpoint_interval: int = 20_000  # env steps between latest.pt/resume.pt writes
+    best_window: int = 50  # episodes in the rolling success rate that picks best.pt
+    device: str = "cpu"
+    threads: int = 0  # torch intra-op threads; 0: leave torch's default
+
+    def __post_init__(self) -> None:
+        if self.num_envs < 1:
+            raise QuaddqnError(f"run config: num_envs: must be >= 1, got {self.num_envs}")
+        if self.episodes <= 0 and self.steps <= 0:
+            raise QuaddqnError("run config: episodes or steps: give at least one budget")
+        for key in ("episodes", "steps"):
+            if getattr(self, key) < 0:
+                raise QuaddqnError(f"run config: {key}: must be >= 0, got {getattr(self, key)}")
+        if self.checkpoint_interval < 1:
+            raise QuaddqnError("run config: checkpoint_interval: must be >= 1")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a run needs: ``[env]``, ``[dqn]`` and ``[run]`` tables of ``config.toml``."""
+
+    env: NavConfig = field(default_factory=NavConfig)
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def to_dict(self) -> dict:
+        """Plain types, ``None`` values left out (TOML has no null)."""
+        return _drop_none(
+            {"env": self.env.to_dict(), "dqn": self.dqn.to_dict(), "run": configs.to_dict(self.run)}
+        )
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "config") -> TrainConfig:
+        """Build from ``{"env": ..., "dqn": ..., "run": ...}``; unknown keys are errors."""
+        if not isinstance(data, dict):
+            raise QuaddqnError(f"{source}: must be a table")
+        unknown = sorted(set(data) - {"env", "dqn", "run"})
+        if unknown:
+            raise QuaddqnError(f"{source}: {unknown[0]}: unknown table (use env, dqn, run)")
+        env = configs.from_dict(NavConfig, data.get("env", {}), source, "env")
+        dqn = DQNConfig.from_dict(data.get("dqn", {}), source=source)
+        run = configs.from_dict(RunConfig, data.get("run", {}), source, "run")
+        return cls(env=env, dqn=dqn, run=run)
+
+
+def _drop_none(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _drop_none(v) for k, v in value.items() if v is not None}
+    return value
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file and a rename."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise QuaddqnError(f"{path}: cannot write: {exc.strerror}") from None
+
+
+def save_config(config: TrainConfig, path: Path) -> None:
+    """Write the resolved configuration as TOML."""
+    import tomli_w
+
+    write_text_atomic(path, tomli_w.dumps(config.to_dict()))
+
+
+class _EpisodeStats:
+    """Per-drone accumulators of the episode in flight (saved for an exact resume)."""
+
+    NAMES = ("roll_abs", "roll_max", "pitch", "yaw_abs", "yaw_rate_abs", "sharp", "steps")
+
+    def __init__(self, n: int) -> None:
+        self.values = np.zeros((n, len(self.NAMES)))
+
+    def add(self, info: dict, command_deg: np.ndarray, sharp: np.ndarray) -> None:
+        v = self.values
+        roll = np.abs(info["roll_deg"])
+        v[:, 0] += roll
+        v[:, 1] = np.maximum(v[:, 1], roll)
+        v[:, 2] += info["pitch_deg"]
+        v[:, 3] += np.abs(info["yaw_deg"])
+        v[:, 4] += np.abs(command_deg)
+        v[:, 5] += sharp
+        v[:, 6] += 1
+
+    def row(self, i: int) -> dict[str, float]:
+        v = self.values[i]
+        n = max(v[6], 1.0)
+        return {
+            "roll_mean_abs_deg": v[0] / n,
+            "roll_max_abs_deg": v[1],
+            "pitch_mean_deg": v[2] / n,
+            "yaw_mean_abs_deg": v[3] / n,
+            "yaw_rate_mean_abs_deg_s": v[4] / n,
+            "sharp_share": v[5] / n,
+        }
+
+    def clear(self, i: int) -> None:
+        self.values[i] = 0.0
+
+
+class Trainer:
+    """One training run in ``run_dir`` (see the module docstring for what it writes)."""
+
+    def __init__(
+        self, config: TrainConfig, run_dir: Path, seed: int = 0, init_checkpoint: Path | None = None
+    ) -> None:
+        self.config = config
+        self.run_dir = Path(run_dir)
+        self.seed = seed
+        cfg = config
+        if cfg.run.threads > 0:
+            torch.set_num_threads(cfg.run.threads)
+        self.env = NavVectorEnv(cfg.run.num_envs, cfg.env)
+        n_actions = int(self.env.single_action_space.n)
+        image_hw = tuple(self.env.single_observation_space["depth"].shape[1:])
+        if cfg.dqn.frame_stack != cfg.env.frame_stack:
+            raise QuaddqnError(
+                f"config: dqn.frame_stack ({cfg.dqn.frame_stack}) must equal "
+                f"env.frame_stack ({cfg.env.frame_stack})"
+            )
+        if not cfg.env.encoding.startswith("uint8"):
+            raise QuaddqnError(
+                f"config: env.encoding: training stores uint8 frames; use uint8 or "
+                f"uint8_inverse, got {cfg.env.encoding!r}"
+            )
+        self.learner = DQNLearner(
+            n_actions, cfg.dqn, image_hw=image_hw, goal_dim=3, device=cfg.run.device
+        )
+        if init_checkpoint is not None:
+            self._init_from(init_checkpoint)
+        need = bytes_needed(cfg.dqn.buffer_size, image_hw, 3)
+        logger.info("replay memory: %d transitions, %.2f GB", cfg.dqn.buffer_size, need / 1e9)
+        self.memory = ReplayMemory(
+            cfg.dqn.buffer_size,
+            cfg.run.num_envs,
+            cfg.dqn.frame_stack,
+            image_hw,
+            goal_dim=3,
+            gamma=cfg.dqn.gamma,
+            n_step=cfg.dqn.n_step,
+        )
+        self.rng = np.random.default_rng(seed)
+        self.global_step = 0
+        self.episodes = 0
+        self.best_score = -math.inf
+        self.recent_success: deque[float] = deque(maxlen=cfg.run.best_window)
+        self.recent_return: deque[float] = deque(maxlen=cfg.run.best_window)
+        self.stats = _EpisodeStats(cfg.run.num_envs)
+        self.wall_s = 0.0
+        self.last_losses = {"td_loss": float("nan"), "q_values": float("nan")}
+        self.obs: dict[str, np.ndarray] | None = None
+        self.action_deg = np.array(self.env.sim.actions.values_deg)
+
+    # ------------------------------------------------------------ setup
+    def _init_from(self, path: Path) -> None:
+        payload = load_checkpoint(path, required=("model", "config"))
+        try:
+            self.learner.online.load_state_dict(payload["model"])
+        except (RuntimeError, KeyError) as exc:
+            first = str(exc).strip().splitlines()[0][:160]
+            raise QuaddqnError(f"{path}: model: does not fit this network ({first})") from None
+        self.learner.sync_target(1.0)
+        logger.info("initialised the network from %s", path)
+
+    def start(self) -> None:
+        """Begin a fresh run: reset the drones and record their first observations."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        save_config(self.config, self.run_dir / "config.toml")
+        write_text_atomic(self.run_dir / "metrics.csv", ",".join(METRIC_COLUMNS) + "\n")
+        self.obs, _ = self.env.reset(seed=self.seed * 1000)
+        self.memory.start(self.obs["depth"], self.obs["goal"])
+
+    # ------------------------------------------------------------ the loop
+    def epsilon(self) -> float:
+        """Exploration rate now (a function of the absolute step counter)."""
+        cfg = self.config.dqn
+        total = self.config.run.steps or None
+        return linear_epsilon(
+            self.global_step, cfg.eps_start, cfg.eps_end, cfg.epsilon_decay_steps(total)
+        )
+
+    def done(self) -> bool:
+        """Whether the budget is spent."""
+        run = self.config.run
+        return (run.episodes > 0 and self.episodes >= run.episodes) or (
+            run.steps > 0 and self.global_step >= run.steps
+        )
+
+    def step(self) -> list[dict]:
+        """One step of every drone, the updates it triggers; returns finished episodes' rows."""
+        cfg, n = self.config.dqn, self.config.run.num_envs
+        epsilon = self.epsilon()
+        actions = self.learner.act(self.obs, epsilon, self.rng)
+        next_obs, reward, terminated, truncated, info = self.env.step(actions)
+        done = terminated | truncated
+        # TRY NOT TO MODIFY: store the true final observation of episodes that ended, so that
+        # truncated transitions bootstrap from where the drone really was.
+        real_next = {k: v.copy() for k, v in next_obs.items()}
+        if done.any():
+            for key in real_next:
+                real_next[key][done] = info["final_obs"][key][done]
+        self.memory.add(
+            actions, reward, terminated, truncated, real_next["depth"], real_next["goal"]
+        )
+        if done.any():
+            envs = np.flatnonzero(done)
+            self.memory.start(next_obs["depth"][envs], next_obs["goal"][envs], envs)
+        command = self.action_deg[actions]
+        self.stats.add(info, command, np.abs(command) >= np.abs(self.action_deg).max())
+        rows = [self._finish(int(i), info, epsilon) for i in np.flatnonzero(done)]
+        self.obs = next_obs
+
+        before = self.global_step
+        self.global_step += n
+        if self.global_step > cfg.learning_starts:
+            for _ in range(crossings(before, self.global_step, cfg.train_freq)):
+                for _ in range(cfg.gradient_steps):
+                    losses = self.learner.update(self.memory.sample(cfg.batch_size, self.rng))
+                    if not all(math.isfinite(v) for v in losses.values()):
+                        raise QuaddqnError(
+                            f"training stopped at step {self.global_step}: "
+                            f"non-finite loss {losses}; the last checkpoint in "
+                            f"{self.run_dir} is kept"
+                        )
+                    self.last_losses = losses
+            for _ in range(crossings(before, self.global_step, cfg.target_update_interval)):
+                self.learner.sync_target()
+        return rows
+
+    def _finish(self, i: int, info: dict, epsilon: float) -> dict:
+        row = {
+            "episode": self.episodes,
+            "global_step": self.global_step + i + 1,
+            "zone": str(info["zone"][i]),
+            "return": float(info["episode"]["r"][i]),
+            "length": int(info["episode"]["l"][i]),
+            "success": int(info["is_success"][i]),
+            "collision": int(info["collision"][i]),
+            "end_reason": str(info["end_reason"][i]),
+            "checkpoints": int(info["checkpoints_reached"][i]),
+            "path_length_m": float(info["path_length_m"][i]),
+            "min_clearance_m": float(info["min_clearance_m"][i]),
+            **self.stats.row(i),
+            "epsilon": epsilon,
+            "wall_s": self.wall_s,
+        }
+        self.stats.clear(i)
+        self.episodes += 1
+        self.recent_success.append(float(row["success"]))
+        self.recent_return.append(row["return"])
+        return row
+
+    def score(self) -> float | None:
+        """The rolling score that picks ``best.pt``: success rate, or mean return without goals."""
+        if len(self.recent_success) < self.recent_success.maxlen:
+            return None
+        if not self.env.sim.routes.has_goal(np.arange(self.config.run.num_envs)).any():
+            return float(np.mean(self.recent_return))
+        return float(np.mean(self.recent_success)) + 1e-6 * float(np.mean(self.recent_return))
+
+    # ------------------------------------------------------------ checkpoints
+    def policy_payload(self) -> dict:
+        """What ``quaddqn eval`` needs: the online network and the config."""
+        return {
+            "kind": POLICY_KIND,
+            "config": self.config.to_dict(),
+            "model": self.learner.online.state_dict(),
+            "global_step": self.global_step,
+            "episodes": self.episodes,
+            "seed": self.seed,
+        }
+
+    def resume_payload(self) -> dict:
+        """Everything else an exact resume needs."""
+        return {
+            "kind": RESUME_KIND,
+            "config": self.config.to_dict(),
+            "seed": self.seed,
+            "learner": self.learner.state_dict(),
+            "memory": self.memory.state_dict(),
+            "sim": self.env.sim.state_dict(),
+            "obs": self.obs,
+            "counters": {
+                "global_step": self.global_step,
+                "episodes": self.episodes,
+                "best_score": self.best_score,
+                "wall_s": self.wall_s,
+            },
+            "recent_success": list(self.recent_success),
+            "recent_return": list(self.recent_return),
+            "stats": self.stats.values.copy(),
+            "rng": numpy_rng_state(self.rng),
+            "torch_rng": torch_rng_state(),
+            "last_losses": dict(self.last_losses),
+        }
+
+    def save(self) -> None:
+        """Write ``resume.pt`` then ``latest.pt`` (each atomically)."""
+        save_checkpoint(self.run_dir / "resume.pt", self.resume_payload())
+        save_checkpoint(self.run_dir / "latest.pt", self.policy_payload())
+
+    def load(self, payload: dict) -> None:
+        """Restore a ``resume.pt`` payload into this (freshly built) trainer."""
+        self.learner.load_state_dict(payload["learner"])
+        self.memory.load_state_dict(payload["memory"])
+        self.env.sim.load_state_dict(payload["sim"])
+        self.obs = {k: np.asarray(v) for k, v in payload["obs"].items()}
+        counters = payload["counters"]
+        self.global_step = int(counters["global_step"])
+        self.episodes = int(counters["episodes"])
+        self.best_score = float(counters["best_score"])
+        self.wall_s = float(counters["wall_s"])
+        self.recent_success.extend(payload["recent_success"])
+        self.recent_return.extend(payload["recent_return"])
+        self.stats.values[:] = np.asarray(payload["stats"])
+        set_numpy_rng_state(self.rng, payload["rng"])
+        set_torch_rng_state(payload["torch_rng"])
+        self.last_losses = dict(payload["last_losses"])
+        _truncate_metrics(self.run_dir / "metrics.csv", self.episodes)
+
+    # ------------------------------------------------------------ driver
+    def run(self, progress: bool = True) -> dict:
+        """Train until the budget is spent; Ctrl-C (or SIGTERM) saves and stops cleanly."""
+        from torch.utils.tensorboard import SummaryWriter
+        from tqdm import tqdm
+
+        writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.global_step or None)
+        metrics = open(self.run_dir / "metrics.csv", "a", newline="")  # noqa: SIM115
+        table = csv.DictWriter(metrics, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
+        total = self.config.run.episodes or None
+        bar = tqdm(
+            total=total, initial=self.episodes, disable=not progress, unit="ep", dynamic_ncols=True
+        )
+        stop = _StopRequest()
+        interrupted = False
+        sps_clock, sps_steps = time.perf_counter(), self.global_step
+        try:
+            while not self.done():
+                if stop.requested:
+                    interrupted = True
+                    break
+                started = time.perf_counter()
+                before = self.global_step
+                rows = self.step()
+                self.wall_s += time.perf_counter() - started
+                for row in rows:
+                    table.writerow(row)
+                    self._log_episode(writer, row)
+                if rows:
+                    metrics.flush()
+                    bar.update(len(rows))
+                    self._maybe_best()
+                now = time.perf_counter()
+                if now - sps_clock >= 5.0:
+                    sps = (self.global_step - sps_steps) / (now - sps_clock)
+                    writer.add_scalar("charts/SPS", sps, self.global_step)
+                    writer.add_scalar("charts/epsilon", self.epsilon(), self.global_step)
+                    writer.add_scalar(
+                        "losses/td_loss", self.last_losses["td_loss"], self.global_step
+                    )
+                    writer.add_scalar(
+                        "losses/q_values", self.last_losses["q_values"], self.global_step
+                    )
+                    success = np.mean(self.recent_success) if self.recent_success else 0.0
+                    bar.set_postfix(
+                        success=f"{success:.2f}",
+                        eps=f"{self.epsilon():.2f}",
+                        sps=f"{sps:.0f}",
+                        step=self.global_step,
+                    )
+                    sps_clock, sps_steps = now, self.global_step
+                if crossings(before, self.global_step, self.config.run.checkpoint_interval):
+                    self.save()
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            stop.restore()
+            bar.close()
+            metrics.close()
+            writer.flush()
+            writer.close()
+        self.save()
+        summary = {
+            "episodes": self.episodes,
+            "global_step": self.global_step,
+            "wall_s": self.wall_s,
+            "interrupted": interrupted,
+            "recent_success_rate": float(np.mean(self.recent_success))
+            if self.recent_success
+            else None,
+        }
+        return summary
+
+    def _log_episode(self, writer, row: dict) -> None:
+        step = row["global_step"]
+        writer.add_scalar("charts/episodic_return", row["return"], step)
+        writer.add_scalar("charts/episodic_length", row["length"], step)
+        writer.add_scalar("charts/success", row["success"], step)
+        writer.add_scalar("charts/roll_max_abs_deg", row["roll_max_abs_deg"], step)
+        writer.add_scalar("charts/sharp_share", row["sharp_share"], step)
+
+    def _maybe_best(self) -> None:
+        score = self.score()
+        if score is not None and score > self.best_score:
+            self.best_score = score
+            save_checkpoint(self.run_dir / "best.pt", {**self.policy_payload(), "score": score})
+
+
+class _StopRequest:
+    """SIGINT/SIGTERM set a flag the loop checks between steps, so a signal that lands inside
+    native code (a Numba or torch call) is never lost; a second SIGINT interrupts at once."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = {
+            sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)
+        }
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def _truncate_metrics(path: Path, episodes: int) -> None:
+    """Keep the header and the first ``episodes`` rows (rows after the checkpoint are redone)."""
+    if not path.is_file():
+        write_text_atomic(path, ",".join(METRIC_COLUMNS) + "\n")
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    buffer = io.StringIO()
+    buffer.writelines(lines[: episodes + 1])
+    write_text_atomic(path, buffer.getvalue())
+
+
+def resume(run_dir: Path, episodes: int | None = None, steps: int | None = None) -> Trainer:
+    """A trainer restored from ``run_dir/resume.pt`` with its own recorded config; ``episodes``
+    or ``steps`` replace its budget (a longer run, same dynamics)."""
+    run_dir = Path(run_dir)
+    payload = load_checkpoint(
+        run_dir / "resume.pt", required=("kind", "config", "learner", "memory", "sim", "counters")
+    )
+    if payload.get("kind") != RESUME_KIND:
+        raise QuaddqnError(f"{run_dir / 'resume.pt'}: kind: not a resume checkpoint")
+    data = payload["config"]
+    if episodes is not None or steps is not None:
+        data = {**data, "run": {**data["run"], "episodes": episodes or 0, "steps": steps or 0}}
+    config = TrainConfig.from_dict(data, source=str(run_dir / "resume.pt"))
+    trainer = Trainer(config, run_dir, seed=int(payload["seed"]))
+    trainer.load(payload)
+    return trainer
+
+
+def load_config_file(path: Path) -> dict:
+    """A ``--config`` TOML file as a dict (checked when combined with the defaults)."""
+    return configs.read_toml(path)

@@ -1,0 +1,260 @@
+"""Training runs: exact resume, the run folder, and train -> eval -> replay -> plot from the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from quaddqn.checkpoint import load_checkpoint
+from quaddqn.cli import main
+from quaddqn.dqn import DQNConfig
+from quaddqn.env import NavConfig
+from quaddqn.train import RunConfig, TrainConfig, Trainer, resume
+
+TINY_DQN = DQNConfig(
+    buffer_size=2000,
+    learning_starts=64,
+    train_freq=4,
+    batch_size=8,
+    target_update_interval=50,
+    eps_decay_steps=300,
+    hidden=32,
+    bf16=False,
+)
+
+
+def tiny_config(steps: int, zone: str = "A") -> TrainConfig:
+    return TrainConfig(
+        env=NavConfig(zone=zone, max_steps=40),
+        dqn=TINY_DQN,
+        run=RunConfig(
+            num_envs=2,
+            episodes=0,
+            steps=steps,
+            threads=1,
+            checkpoint_interval=10_000,
+            best_window=5,
+        ),
+    )
+
+
+def _metrics(path: Path) -> list[dict]:
+    with open(path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for row in rows:
+        row.pop("wall_s")
+    return rows
+
+
+def test_resumed_run_matches_an_uninterrupted_one(tmp_path):
+    straight = Trainer(tiny_config(320), tmp_path / "straight", seed=3)
+    straight.start()
+    straight.run(progress=False)
+
+    first = Trainer(tiny_config(160), tmp_path / "split", seed=3)
+    first.start()
+    first.run(progress=False)
+    second = resume(tmp_path / "split", steps=320)
+    assert second.global_step == 160
+    second.run(progress=False)
+
+    a = straight.learner.online.state_dict()
+    b = second.learner.online.state_dict()
+    assert straight.learner.updates == second.learner.updates > 0
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    assert _metrics(tmp_path / "straight" / "metrics.csv") == _metrics(
+        tmp_path / "split" / "metrics.csv"
+    )
+    np.testing.assert_array_equal(straight.env.sim.state, second.env.sim.state)
+
+
+def test_run_folder_holds_config_metrics_checkpoints_and_tensorboard(tmp_path):
+    trainer = Trainer(tiny_config(200), tmp_path / "run", seed=0)
+    trainer.start()
+    trainer.run(progress=False)
+    run = tmp_path / "run"
+    assert (
+        TrainConfig.from_dict(__import__("tomllib").loads((run / "config.toml").read_text()))
+        == trainer.config
+    )
+    rows = _metrics(run / "metrics.csv")
+    assert len(rows) == trainer.episodes > 0
+    assert {"return", "success", "roll_max_abs_deg", "sharp_share"} <= set(rows[0])
+    policy = load_checkpoint(run / "latest.pt", required=("model", "config"))
+    assert policy["kind"] == "quaddqn-policy"
+    assert list((run / "tb").iterdir())
+    assert not list(run.glob(".*.tmp"))
+
+
+def test_bad_config_file_names_the_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[dqn]\nlearning_rate = 0.1\n")
+    result = CliRunner().invoke(
+        main, ["train", "--config", str(bad), "--run-dir", str(tmp_path / "r")]
+    )
+    assert result.exit_code == 2
+    assert "bad.toml" in result.output and "learning_rate" in result.output
+    assert not (tmp_path / "r").exists()
+
+
+def test_train_eval_replay_plot_from_the_cli(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text(
+        "[env]\nmax_steps = 30\n[dqn]\nbuffer_size = 1000\nlearning_starts = 32\n"
+        "batch_size = 8\nhidden = 32\nbf16 = false\n[run]\nnum_envs = 2\nthreads = 1\n"
+    )
+    run = tmp_path / "run"
+    runner = CliRunner()
+    result = runner.invoke(
+        main,
+        [
+            "train",
+            "--arena",
+            "wobbles",
+            "--zone",
+            "A",
+            "--steps",
+            "120",
+            "--config",
+            str(config),
+            "--run-dir",
+            str(run),
+            "--quiet",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "finished:" in result.output
+    out_json = tmp_path / "eval.json"
+    result = runner.invoke(
+        main,
+        [
+            "eval",
+            str(run / "latest.pt"),
+            "--episodes",
+            "3",
+            "--json",
+            str(out_json),
+            "--record",
+            str(tmp_path / "rec"),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    summary = json.loads(out_json.read_text())
+    for key in (
+        "episodes",
+        "success_rate",
+        "collision_rate",
+        "timeout_rate",
+        "mean_return",
+        "mean_length",
+        "mean_path_ratio",
+    ):
+        assert key in summary
+    assert summary["episodes"] == 3
+    gif = tmp_path / "ep.gif"
+    result = runner.invoke(
+        main, ["replay", str(tmp_path / "rec" / "episode_0000.npz"), "--out", str(gif)]
+    )
+    assert result.exit_code == 0, result.output
+    assert gif.read_bytes()[:3] == b"GIF"
+    mp4 = tmp_path / "ep.mp4"
+    result = runner.invoke(main, ["replay", str(run / "latest.pt"), "--out", str(mp4)])
+    assert result.exit_code == 0, result.output
+    assert mp4.stat().st_size > 1000
+    result = runner.invoke(main, ["plot", str(run), "--out", str(tmp_path / "plots")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "plots" / "roll.png").is_file()
+
+
+def test_eval_of_a_baseline_writes_the_json_keys(tmp_path):
+    out = tmp_path / "reactive.json"
+    result = CliRunner().invoke(
+        main,
+        [
+            "eval",
+            "--policy",
+            "reactive",
+            "--arena",
+            "wobbles",
+            "--zone",
+            "C",
+            "--episodes",
+            "2",
+            "--json",
+            str(out),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    summary = json.loads(out.read_text())
+    assert summary["episodes"] == 2 and len(summary["rows"]) == 2
+
+
+def test_ctrl_c_saves_and_resume_continues(tmp_path):
+    run = tmp_path / "run"
+    config = tmp_path / "tiny.toml"
+    config.write_text(
+        "[env]\nmax_steps = 30\n[dqn]\nbuffer_size = 1000\nlearning_starts = 32\n"
+        "batch_size = 8\nhidden = 32\nbf16 = false\n[run]\nnum_envs = 2\n"
+        "threads = 1\n"
+    )
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "quaddqn.cli",
+            "train",
+            "--zone",
+            "A",
+            "--steps",
+            "1000000",
+            "--config",
+            str(config),
+            "--run-dir",
+            str(run),
+            "--quiet",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    deadline = time.time() + 120
+    metrics = run / "metrics.csv"
+    while time.time() < deadline and not (
+        metrics.exists() and len(metrics.read_text().splitlines()) > 2
+    ):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert "continue with: quaddqn train --resume" in out
+    saved = load_checkpoint(run / "resume.pt", required=("counters",))
+    assert saved["counters"]["global_step"] > 0
+    trainer = resume(run, steps=saved["counters"]["global_step"] + 10)
+    summary = trainer.run(progress=False)
+    assert summary["global_step"] >= saved["counters"]["global_step"] + 10
+
+
+@pytest.mark.parametrize("flags", [["--resume", "nowhere"], ["--init", "missing.pt"]])
+def test_missing_paths_are_one_line_errors(flags, tmp_path):
+    result = CliRunner().invoke(
+        main,
+        ["train", *flags, "--run-dir", str(tmp_path / "r")]
+        if flags[0] == "--init"
+        else ["train", *flags],
+    )
+    assert result.exit_code == 2
+    assert len(result.output.strip().splitlines()) == 1
