@@ -363,12 +363,18 @@ _json_option = click.option(
 )
 
 
-@bench.command(
-    name="render", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+@bench.command(name="render")
+@click.option("--arena", "arena_name", default="wobbles", show_default=True, help="Arena.")
+@click.option("--zone", default="D", show_default=True, help="Zone of the arena.")
+@click.option(
+    "--poses", default=16, show_default=True, type=click.IntRange(min=1), help="Poses per call."
 )
-def bench_render() -> None:
-    """Depth frames per second of the ray caster (not built yet)."""
-    _not_built("bench render")
+@_json_option
+def bench_render(arena_name: str, zone: str, poses: int, json_path: Path | None) -> None:
+    """Depth frames per second of the ray caster (84x84), batched and one pose per call."""
+    from quaddqn.bench.render import run
+
+    _bench_report(run(arena=arena_name, zone=zone, poses=poses), json_path)
 
 
 @bench.command(name="physics")

@@ -659,11 +659,19 @@ class DepthRenderer:
 
     Holds the per-world culling grids; :meth:`render` rebuilds a world's grid only when its
     ``batch.version`` changed. Moving obstacles are read at their current positions every call.
+
+    Calls with at least ``parallel_min_poses`` poses run on Numba's threads (poses x rows);
+    smaller ones on the calling thread alone: one 84x84 frame is too little work to share, and
+    a thread team that must be woken (or is descheduled on a busy machine) costs more than it
+    gains.
     """
 
-    def __init__(self, batch: SceneBatch, camera: Camera | None = None) -> None:
+    def __init__(
+        self, batch: SceneBatch, camera: Camera | None = None, parallel_min_poses: int = 2
+    ) -> None:
         self.batch = batch
         self.camera = camera if camera is not None else Camera()
+        self.parallel_min_poses = parallel_min_poses
         dirs, self._scale = self.camera.rays()
         self._dirs = np.ascontiguousarray(dirs.transpose(2, 0, 1))  # (3, H, W_total)
         self._views = _camera_views(self.camera)
@@ -705,14 +713,22 @@ class DepthRenderer:
             out = np.empty(shape, dtype=np.float32)
         elif out.shape != shape or out.dtype != np.float32 or not out.flags.c_contiguous:
             raise ValueError(f"out must be a C-contiguous float32 array of shape {shape}")
+        threads = numba.get_num_threads()
+        alone = n < self.parallel_min_poses and threads > 1
+        if alone:
+            numba.set_num_threads(1)
         b = self.batch
-        status = _render(
-            world, positions, quats, self._dirs, self._scale, self._t_limit, self._views,
-            self.camera.near_m, self.camera.max_range_m, self._reach, numba.get_num_threads(),
-            b.bounds, b.boxes,
-            b.n_boxes, b.cylinders, b.n_cylinders, b.box_sweep, b.cylinder_sweep, b.version,
-            self._built, self._meta, self._cell_start, self._cell_items, self._box_trig, out,
-        )  # fmt: skip
+        try:
+            status = _render(
+                world, positions, quats, self._dirs, self._scale, self._t_limit, self._views,
+                self.camera.near_m, self.camera.max_range_m, self._reach,
+                1 if alone else threads, b.bounds, b.boxes, b.n_boxes, b.cylinders,
+                b.n_cylinders, b.box_sweep, b.cylinder_sweep, b.version, self._built, self._meta,
+                self._cell_start, self._cell_items, self._box_trig, out,
+            )  # fmt: skip
+        finally:
+            if alone:
+                numba.set_num_threads(threads)
         if status < 0:
             raise ValueError(f"world indices must be in [0, {b.n_worlds}), got {world}")
         return out

@@ -478,3 +478,26 @@ def test_cli_depth_rejects_bad_flags(tmp_path, args: list[str], flag: str) -> No
     result = CliRunner().invoke(main, ["arena", "depth", "wobbles", "--zone", "D", *args])
     assert result.exit_code == 2
     assert flag in result.output
+
+
+def test_threaded_and_single_thread_paths_agree() -> None:
+    rng = np.random.default_rng(8)
+    scene = random_scene(rng, 5, 5)
+    positions, quats = random_poses(rng, scene, 5)
+    batch = SceneBatch.of([scene])
+    world = np.zeros(5, dtype=np.int64)
+    threaded = DepthRenderer(batch, SMALL, parallel_min_poses=1).render(world, positions, quats)
+    alone = DepthRenderer(batch, SMALL, parallel_min_poses=99).render(world, positions, quats)
+    np.testing.assert_array_equal(threaded, alone)
+
+
+# ------------------------------------------------------------------ bench
+
+
+def test_bench_render_reports_its_figures() -> None:
+    from quaddqn.bench.render import run
+
+    result = run(poses=2, window_s=0.01, repeats=1)
+    keys = ["frames_per_s", "frames_per_s_n1", "frames_per_s_1thread", "threads"]
+    keys += ["obstacle_cost_ratio", "obstacle_cost_ratio_same_room", "reference_frames_per_s"]
+    assert all(result[key] > 0 for key in keys)

@@ -1,0 +1,189 @@
+"""``quaddqn bench render``: depth frames per second of the ray caster (:mod:`quaddqn.raycast`).
+
+Poses are random positions in the zone, 0.3 m clear of every obstacle, any yaw, roll and pitch
+up to 10 deg: the attitudes of a flying drone. Each figure is the best of a few timing windows
+(wall clock), so that other load on a shared machine costs it as little as possible; compare
+figures only within one run. The brute-force NumPy reference is timed in the same run as the
+yardstick.
+
+The obstacle scaling renders random forests of boxes and cylinders (footprints 0.3 to 1.2 m,
+random yaw and height) with 50 and with 500 obstacles: at equal density (the 500 stand on ten
+times the zone's floor area, so every frame sees a similar scene) and in the zone's own footprint
+(ten times denser, so most rays end on an obstacle rather than a wall).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import numba
+import numpy as np
+
+from quaddqn import arena as arenas
+from quaddqn.bench import numba_threads
+from quaddqn.errors import QuaddqnError
+from quaddqn.raycast import Camera, DepthRenderer, render_reference
+from quaddqn.scene import Scene, SceneBatch, distance_to_obstacles
+
+CLEARANCE_M = 0.3
+MAX_TILT_DEG = 10.0
+FEW, MANY = 50, 500
+
+
+def sample_poses(scene: Scene, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` positions ``(n, 3)`` clear of obstacles and attitudes ``(n, 4)`` (w, x, y, z)."""
+    lo, hi = scene.bounds
+    margin = np.minimum(0.5, (hi - lo) / 4)
+    positions = []
+    for _ in range(1000 * n):
+        p = rng.uniform(lo + margin, hi - margin)
+        if distance_to_obstacles(scene, p) > CLEARANCE_M:
+            positions.append(p)
+            if len(positions) == n:
+                break
+    else:
+        raise QuaddqnError(f"bench render: no room for {n} camera poses in this zone")
+    roll, pitch = np.radians(rng.uniform(-MAX_TILT_DEG, MAX_TILT_DEG, (2, n)))
+    yaw = rng.uniform(-math.pi, math.pi, n)
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    quats = np.column_stack(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+    return np.array(positions), quats
+
+
+def forest(bounds: np.ndarray, n: int, rng: np.random.Generator) -> Scene:
+    """``n`` random obstacles (half boxes, half cylinders) standing on the floor of ``bounds``."""
+    lo, hi = bounds
+    n_boxes, n_cylinders = n // 2, n - n // 2
+    tops = lo[2] + rng.uniform(0.4, 0.9, n) * (hi[2] - lo[2])
+    boxes = np.column_stack(
+        [
+            rng.uniform(lo[0], hi[0], n_boxes),
+            rng.uniform(lo[1], hi[1], n_boxes),
+            (lo[2] + tops[:n_boxes]) / 2,
+            rng.uniform(0.15, 0.6, (n_boxes, 2)),
+            (tops[:n_boxes] - lo[2]) / 2,
+            rng.uniform(-math.pi, math.pi, n_boxes),
+        ]
+    )
+    cylinders = np.column_stack(
+        [
+            rng.uniform(lo[0], hi[0], n_cylinders),
+            rng.uniform(lo[1], hi[1], n_cylinders),
+            rng.uniform(0.15, 0.6, n_cylinders),
+            np.full(n_cylinders, lo[2]),
+            tops[n_boxes:],
+        ]
+    )
+    return Scene(bounds, boxes, cylinders)
+
+
+def _best_rate(work, frames_per_call: int, window_s: float, repeats: int) -> float:
+    """Frames per wall-clock second of ``work()``: the best of ``repeats`` windows."""
+    work()  # compile (or load the cache) and warm up outside the timing
+    best = 0.0
+    for _ in range(repeats):
+        calls = 0
+        begin = time.perf_counter()
+        while True:
+            work()
+            calls += 1
+            elapsed = time.perf_counter() - begin
+            if elapsed >= window_s:
+                break
+        best = max(best, calls * frames_per_call / elapsed)
+    return best
+
+
+class _Bench:
+    """One scene and pose set, timed in batches of ``poses`` or one pose per call."""
+
+    def __init__(self, scene: Scene, n: int, camera: Camera, rng: np.random.Generator) -> None:
+        self.renderer = DepthRenderer(SceneBatch.of([scene]), camera)
+        self.positions, self.quats = sample_poses(scene, n, rng)
+        self.world = np.zeros(n, dtype=np.int64)
+        self.out = np.empty((n, *camera.image_shape), dtype=np.float32)
+        self.one = np.zeros(1, dtype=np.int64)
+        self.next = 0
+
+    def batched(self) -> None:
+        self.renderer.render(self.world, self.positions, self.quats, self.out)
+
+    def single(self) -> None:
+        i = self.next = (self.next + 1) % len(self.world)
+        self.renderer.render(
+            self.one, self.positions[i : i + 1], self.quats[i : i + 1], self.out[i : i + 1]
+        )
+
+
+def run(
+    arena: str = "wobbles",
+    zone: str | None = "D",
+    poses: int = 16,
+    window_s: float = 0.3,
+    repeats: int = 3,
+    seed: int = 0,
+) -> dict:
+    """Time the depth camera (84x84, 90 deg) on ``arena``'s ``zone``; returns the figures.
+
+    ``frames_per_s`` (``poses`` per call, on ``threads`` threads), ``frames_per_s_n1`` (one pose
+    per call, as the env renders each drone), the same two on one thread, ``speedup_2threads``
+    (``poses`` per call, 2 threads over 1; absent on fewer than 2), ``obstacle_cost_ratio`` and
+    ``obstacle_cost_ratio_same_room`` (time per frame with 500 obstacles over 50, one thread),
+    ``reference_frames_per_s`` (the NumPy reference) and ``load_avg_1min`` (the machine's load
+    when done: figures from a busy machine are low, threaded ones very much so).
+    """
+    if poses < 1 or not window_s > 0 or repeats < 1:
+        raise QuaddqnError("bench render: --poses: must be >= 1")
+    rng = np.random.default_rng(seed)
+    camera = Camera()
+    zone_scene = arenas.load(arena).zone(zone).scene
+    bench = _Bench(zone_scene, poses, camera, rng)
+    threads = numba_threads()
+    result: dict = {"arena": arena, "zone": zone, "poses": poses, "image": "84x84"}
+    result["frames_per_s"] = _best_rate(bench.batched, poses, window_s, repeats)
+    result["frames_per_s_n1"] = _best_rate(bench.single, 1, window_s, repeats)
+    result["threads"] = threads
+    try:
+        numba.set_num_threads(1)
+        one_thread = _best_rate(bench.batched, poses, window_s, repeats)
+        result["frames_per_s_1thread"] = one_thread
+        result["frames_per_s_1thread_n1"] = _best_rate(bench.single, 1, window_s, repeats)
+        if numba.config.NUMBA_NUM_THREADS >= 2:
+            numba.set_num_threads(2)
+            two = _best_rate(bench.batched, poses, window_s, repeats)
+            result["speedup_2threads"] = two / one_thread
+        numba.set_num_threads(1)
+        lo, hi = zone_scene.bounds
+        spread_hi = lo + (hi - lo) * [math.sqrt(MANY / FEW), math.sqrt(MANY / FEW), 1.0]
+        few = _Bench(forest(zone_scene.bounds, FEW, rng), poses, camera, rng)
+        spread = _Bench(forest(np.array([lo, spread_hi]), MANY, rng), poses, camera, rng)
+        dense = _Bench(forest(zone_scene.bounds, MANY, rng), poses, camera, rng)
+        few_rate = _best_rate(few.batched, poses, window_s, repeats)
+        spread_rate = _best_rate(spread.batched, poses, window_s, repeats)
+        dense_rate = _best_rate(dense.batched, poses, window_s, repeats)
+        result["obstacle_cost_ratio"] = few_rate / spread_rate
+        result["obstacle_cost_ratio_same_room"] = few_rate / dense_rate
+    finally:
+        numba.set_num_threads(threads)
+    n_reference = min(poses, 4)
+    result["reference_frames_per_s"] = _best_rate(
+        lambda: render_reference(
+            zone_scene, bench.positions[:n_reference], bench.quats[:n_reference], camera
+        ),
+        n_reference,
+        window_s,
+        1,
+    )
+    result["load_avg_1min"] = os.getloadavg()[0]
+    return result
