@@ -52,10 +52,13 @@ Arguments
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -201,6 +204,22 @@ def decode_depth(obs_depth: np.ndarray, encoding: str, max_range_m: float) -> np
     return x
 
 
+@contextmanager
+def _threads_for(n_drones: int) -> Iterator[None]:
+    """Run the kernels of a call over ``n_drones`` on the calling thread alone if there is one:
+    a thread team has nothing to share then, and waking it (or, on a busy machine, waiting for a
+    descheduled member at its barrier) costs more than the work."""
+    threads = numba.get_num_threads()
+    if n_drones > 1 or threads == 1:
+        yield
+        return
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(threads)
+
+
 class NavSimulator:
     """N drones in N worlds: the batched engine behind both env classes.
 
@@ -256,6 +275,10 @@ class NavSimulator:
     # ------------------------------------------------------------ reset
     def reset_drone(self, i: int) -> None:
         """Start a new episode for drone ``i`` from its own generator."""
+        with _threads_for(1):
+            self._reset_drone(i)
+
+    def _reset_drone(self, i: int) -> None:
         rng = self.rngs[i]
         z = int(rng.integers(len(self.zones))) if len(self.zones) > 1 else 0
         episode = arenas.sample_episode(self.zones[z], rng)
@@ -285,6 +308,10 @@ class NavSimulator:
         Observations are left in :attr:`frames` (see :meth:`observation`); finished drones are
         *not* reset here.
         """
+        with _threads_for(self.n):
+            return self._step(actions)
+
+    def _step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
         actions = np.asarray(actions, dtype=np.int64).reshape(self.n)
         if np.any(actions < 0) or np.any(actions >= len(self.action_values)):
             raise QuaddqnError(f"action must be in 0..{len(self.action_values) - 1}, got {actions}")
