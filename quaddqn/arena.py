@@ -153,6 +153,10 @@ def load(name_or_path: str | Path) -> Arena:
         raise QuaddqnError(f"{source}: not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise QuaddqnError(f"{source}: cannot read: {exc}") from None
+    except RecursionError:  # tomllib recurses once per level of nested arrays or tables
+        raise QuaddqnError(f"{source}: not valid TOML: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of more than 4300 digits
+        raise QuaddqnError(f"{source}: not valid TOML: {exc}") from None
     return parse(raw, source=source, default_name=path.stem)
 
 
@@ -247,7 +251,10 @@ def _number(
 ) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise where(source, key, f"must be a number, got {_kind(value)}")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:
+        raise where(source, key, "must be finite, got an integer beyond float range") from None
     if not math.isfinite(number):
         raise where(source, key, f"must be finite, got {value}")
     if minimum is not None:
