@@ -65,25 +65,74 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
 
     The file is written to a temporary file in the same folder, flushed and fsynced, then moved
     over ``path`` with ``os.replace``. Raises ``TypeError`` (before writing) if the payload holds
-    anything but tensors, NumPy arrays and plain types. Returns the path written.
+    anything but tensors, NumPy arrays and plain types, and
+    :class:`~quaddqn.errors.QuaddqnError` naming ``path`` if the write fails (a full disk, a
+    read-only folder); the file already at ``path`` is then left as it was. Returns the path.
     """
     if not isinstance(payload, dict):
         raise TypeError(f"checkpoint payload must be a dict, got {type(payload).__name__}")
     document = {"format_version": FORMAT_VERSION, "payload": _plain(payload, "payload")}
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise QuaddqnError(f"{path}: cannot write the checkpoint: {_reason(exc)}") from None
+    probe = None
     try:
         with os.fdopen(fd, "wb") as handle:
-            torch.save(document, handle)
+            probe = _WriteProbe(handle)
+            torch.save(document, probe)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp_name, path)
+    except (OSError, RuntimeError) as exc:
+        Path(tmp_name).unlink(missing_ok=True)
+        cause = probe.error if probe is not None and probe.error is not None else exc
+        raise QuaddqnError(f"{path}: cannot write the checkpoint: {_reason(cause)}") from None
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
         raise
     _fsync_dir(path.parent)
     return path
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files that a killed :func:`save_checkpoint` left in ``folder``.
+
+    Call it only while no other process writes checkpoints there. Returns the files removed.
+    """
+    removed = []
+    for tmp in Path(folder).glob(".*.pt.*.tmp"):
+        tmp.unlink(missing_ok=True)
+        removed.append(tmp)
+    return removed
+
+
+class _WriteProbe:
+    """A binary file wrapper that keeps the first ``OSError`` of a write: ``torch.save``
+    reports a failed write (a full disk) only as a ``RuntimeError`` without its cause."""
+
+    def __init__(self, handle) -> None:
+        self.handle = handle
+        self.error: OSError | None = None
+
+    def write(self, data) -> int:
+        try:
+            return self.handle.write(data)
+        except OSError as exc:
+            self.error = self.error or exc
+            raise
+
+    def flush(self) -> None:
+        self.handle.flush()
+
+
+def _reason(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    text = str(exc).strip()
+    return text.splitlines()[0][:200] if text else type(exc).__name__
 
 
 def _fsync_dir(folder: Path) -> None:

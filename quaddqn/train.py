@@ -39,6 +39,7 @@ from quaddqn.agent import POLICY_KIND
 from quaddqn.checkpoint import (
     load_checkpoint,
     numpy_rng_state,
+    remove_stale_temporaries,
     save_checkpoint,
     set_numpy_rng_state,
     set_torch_rng_state,
@@ -245,15 +246,23 @@ class Trainer:
         payload = load_checkpoint(path, required=("model", "config"))
         try:
             self.learner.online.load_state_dict(payload["model"])
-        except (RuntimeError, KeyError) as exc:
-            first = str(exc).strip().splitlines()[0][:160]
-            raise QuaddqnError(f"{path}: model: does not fit this network ({first})") from None
+        except (RuntimeError, KeyError, TypeError, AttributeError, ValueError) as exc:
+            raise QuaddqnError(
+                f"{path}: model: does not fit this network ({_first_line(exc)})"
+            ) from None
+        if not _finite_weights(self.learner.online):
+            raise QuaddqnError(f"{path}: model: holds non-finite weights")
         self.learner.sync_target(1.0)
         logger.info("initialised the network from %s", path)
 
     def start(self) -> None:
         """Begin a fresh run: reset the drones and record their first observations."""
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise QuaddqnError(
+                f"{self.run_dir}: cannot create the run folder: {exc.strerror}"
+            ) from None
         save_config(self.config, self.run_dir / "config.toml")
         write_text_atomic(self.run_dir / "metrics.csv", ",".join(METRIC_COLUMNS) + "\n")
         self.obs, _ = self.env.reset(seed=self.seed * 1000)
@@ -384,12 +393,36 @@ class Trainer:
         }
 
     def save(self) -> None:
-        """Write ``resume.pt`` then ``latest.pt`` (each atomically)."""
+        """Write ``resume.pt`` then ``latest.pt`` (each atomically).
+
+        Raises :class:`QuaddqnError` naming the file if a write fails, and refuses to write a
+        network with non-finite weights; either way the checkpoints on disk stay as they were.
+        """
+        self._check_finite()
         save_checkpoint(self.run_dir / "resume.pt", self.resume_payload())
         save_checkpoint(self.run_dir / "latest.pt", self.policy_payload())
 
+    def _check_finite(self) -> None:
+        if not _finite_weights(self.learner.online):
+            raise QuaddqnError(
+                f"training stopped at step {self.global_step}: the network's weights are "
+                f"non-finite; the last checkpoint in {self.run_dir} is kept"
+            )
+
     def load(self, payload: dict) -> None:
         """Restore a ``resume.pt`` payload into this (freshly built) trainer."""
+        try:
+            self._load(payload)
+        except (RuntimeError, KeyError, TypeError, AttributeError, ValueError, IndexError) as exc:
+            raise QuaddqnError(
+                f"{self.run_dir / 'resume.pt'}: does not fit the run its config describes "
+                f"({_first_line(exc)})"
+            ) from None
+        if not _finite_weights(self.learner.online):
+            raise QuaddqnError(f"{self.run_dir / 'resume.pt'}: learner: non-finite weights")
+        _truncate_metrics(self.run_dir / "metrics.csv", self.episodes)
+
+    def _load(self, payload: dict) -> None:
         self.learner.load_state_dict(payload["learner"])
         self.memory.load_state_dict(payload["memory"])
         self.env.sim.load_state_dict(payload["sim"])
@@ -405,7 +438,6 @@ class Trainer:
         set_numpy_rng_state(self.rng, payload["rng"])
         set_torch_rng_state(payload["torch_rng"])
         self.last_losses = dict(payload["last_losses"])
-        _truncate_metrics(self.run_dir / "metrics.csv", self.episodes)
 
     # ------------------------------------------------------------ driver
     def run(self, progress: bool = True) -> dict:
@@ -414,7 +446,13 @@ class Trainer:
         from tqdm import tqdm
 
         writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.global_step or None)
-        metrics = open(self.run_dir / "metrics.csv", "a", newline="")  # noqa: SIM115
+        metrics_path = self.run_dir / "metrics.csv"
+        try:
+            # Line-buffered: a failed write (a full disk) surfaces at the row that failed.
+            metrics = open(metrics_path, "a", newline="", buffering=1)  # noqa: SIM115
+        except OSError as exc:
+            writer.close()
+            raise QuaddqnError(f"{metrics_path}: cannot write: {exc.strerror}") from None
         table = csv.DictWriter(metrics, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
         total = self.config.run.episodes or None
         bar = tqdm(
@@ -462,6 +500,11 @@ class Trainer:
                     self.save()
         except KeyboardInterrupt:
             interrupted = True
+        except OSError as exc:  # the metrics file: the loop does no other I/O
+            raise QuaddqnError(
+                f"{exc.filename or metrics_path}: cannot write: {exc.strerror}; "
+                f"the last checkpoint in {self.run_dir} is kept"
+            ) from None
         finally:
             stop.restore()
             bar.close()
@@ -492,6 +535,7 @@ class Trainer:
         score = self.score()
         if score is not None and score > self.best_score:
             self.best_score = score
+            self._check_finite()
             save_checkpoint(self.run_dir / "best.pt", {**self.policy_payload(), "score": score})
 
 
@@ -515,6 +559,15 @@ class _StopRequest:
             signal.signal(sig, handler)
 
 
+def _finite_weights(network: torch.nn.Module) -> bool:
+    return all(bool(torch.isfinite(p).all()) for p in network.state_dict().values())
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0][:160] if text else type(exc).__name__
+
+
 def _truncate_metrics(path: Path, episodes: int) -> None:
     """Keep the header and the first ``episodes`` rows (rows after the checkpoint are redone)."""
     if not path.is_file():
@@ -535,15 +588,26 @@ def resume(run_dir: Path, episodes: int | None = None, steps: int | None = None)
     )
     if payload.get("kind") != RESUME_KIND:
         raise QuaddqnError(f"{run_dir / 'resume.pt'}: kind: not a resume checkpoint")
-    data = payload["config"]
+    data, seed = payload["config"], payload.get("seed")
+    if not isinstance(data, dict) or not isinstance(data.get("run", {}), dict):
+        raise QuaddqnError(f"{run_dir / 'resume.pt'}: config: must be a table of tables")
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise QuaddqnError(f"{run_dir / 'resume.pt'}: seed: must be an integer, got {seed!r}")
     if episodes is not None or steps is not None:
-        data = {**data, "run": {**data["run"], "episodes": episodes or 0, "steps": steps or 0}}
+        data = {
+            **data,
+            "run": {**data.get("run", {}), "episodes": episodes or 0, "steps": steps or 0},
+        }
     config = TrainConfig.from_dict(data, source=str(run_dir / "resume.pt"))
-    trainer = Trainer(config, run_dir, seed=int(payload["seed"]))
+    trainer = Trainer(config, run_dir, seed=seed)
     trainer.load(payload)
+    remove_stale_temporaries(run_dir)  # left by a run killed while it saved
     return trainer
 
 
 def load_config_file(path: Path) -> dict:
     """A ``--config`` TOML file as a dict (checked when combined with the defaults)."""
-    return configs.read_toml(path)
+    try:
+        return configs.read_toml(path)
+    except RecursionError:  # tomllib recurses once per level of nesting
+        raise QuaddqnError(f"{path}: not valid TOML: nested too deeply") from None
