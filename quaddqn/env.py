@@ -178,13 +178,21 @@ def euler_angles(quats: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     w, x, y, z = quats[:, 0], quats[:, 1], quats[:, 2], quats[:, 3]
     roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+    return roll, pitch, _yaw(quats)
+
+
+def _yaw(quats: np.ndarray) -> np.ndarray:
+    w, x, y, z = quats[:, 0], quats[:, 1], quats[:, 2], quats[:, 3]
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def _encode(depth_m: np.ndarray, encoding: str, max_range_m: float) -> np.ndarray:
     if encoding == "uint8":
-        return np.rint(np.clip(depth_m / max_range_m, 0.0, 1.0) * 255.0).astype(np.uint8)
+        # In place: fresh temporaries of N frames cost more than the arithmetic.
+        x = depth_m / max_range_m
+        np.clip(x, 0.0, 1.0, out=x)
+        x *= 255.0
+        return np.rint(x, out=x).astype(np.uint8)
     if encoding == "uint8_inverse":
         return np.rint(255.0 / np.maximum(depth_m, 1.0)).astype(np.uint8)
     if encoding == "inverse":
@@ -475,21 +483,21 @@ class NavSimulator:
     # ------------------------------------------------------------ observation
     def goal_vectors(self, idx: np.ndarray) -> np.ndarray:
         """(log(1 + distance m), cos bearing, sin bearing) of the next waypoint, body frame."""
-        target = self.routes.target(idx)
-        delta = target[:, :2] - self.state[idx, 0:2]
-        distance = np.linalg.norm(delta, axis=1)
-        _, _, yaw = euler_angles(self.state[idx, 6:10])
-        bearing = np.arctan2(delta[:, 1], delta[:, 0]) - yaw
-        out = np.stack([np.log1p(distance), np.cos(bearing), np.sin(bearing)], axis=1).astype(
-            np.float32
-        )
+        state = self.state[idx]
+        delta = self.routes.target(idx)[:, :2] - state[:, 0:2]
+        distance = np.sqrt(np.add.reduce(delta * delta, axis=1))  # np.linalg.norm, less overhead
+        bearing = np.arctan2(delta[:, 1], delta[:, 0]) - _yaw(state[:, 6:10])
+        out = np.empty((len(idx), 3), dtype=np.float32)
+        out[:, 0] = np.log1p(distance)
+        out[:, 1] = np.cos(bearing)
+        out[:, 2] = np.sin(bearing)
         out[~self.routes.has_goal(idx)] = 0.0
         return out
 
     def observation(self, idx: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The observation of drones ``idx`` (all by default)."""
         idx = self.world if idx is None else idx
-        return {"depth": self.frames[idx].copy(), "goal": self.goal_vectors(idx)}
+        return {"depth": self.frames.take(idx, axis=0), "goal": self.goal_vectors(idx)}
 
     def observation_space(self) -> spaces.Dict:
         """The single-drone observation space."""
