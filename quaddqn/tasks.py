@@ -107,32 +107,40 @@ class Routes:
         """Whether drones ``idx`` have a goal."""
         return self.count[idx] > 0
 
+    # The env calls these every step for a handful of drones, where the cost is the number of
+    # NumPy calls: norms are written out (np.linalg.norm's own arithmetic, without its checks).
+
+    def _current(self, idx: np.ndarray) -> np.ndarray:
+        """Index of the next waypoint of drones ``idx``, clamped into their routes."""
+        return np.minimum(self.next[idx], np.maximum(self.count[idx] - 1, 0))
+
     def target(self, idx: np.ndarray) -> np.ndarray:
         """The next waypoint ``(n, 3)`` of drones ``idx`` (their start if avoid-only)."""
-        k = np.minimum(self.next[idx], np.maximum(self.count[idx] - 1, 0))
-        point = self.waypoints[idx, k]
+        point = self.waypoints[idx, self._current(idx)]
         return np.where(self.has_goal(idx)[:, None], point, self.origin[idx])
 
     def to_go(self, positions: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Route length (m) left from ``positions`` ``(n, 3)``: to the next waypoint and beyond."""
-        k = np.minimum(self.next[idx], np.maximum(self.count[idx] - 1, 0))
-        direct = np.linalg.norm(self.waypoints[idx, k] - positions, axis=1)
+        k = self._current(idx)
+        direct = _norm(self.waypoints[idx, k] - positions)
         return np.where(self.has_goal(idx), direct + self.beyond[idx, k], 0.0)
 
     def off_route(self, positions: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """Horizontal distance (m) from ``positions`` to the route polyline (0 if avoid-only)."""
         n, r = len(idx), self.waypoints.shape[1]
-        a = np.concatenate([self.origin[idx][:, None, :], self.waypoints[idx, : r - 1]], axis=1)
-        b = self.waypoints[idx]
-        a, b, p = a[..., :2], b[..., :2], positions[:, None, :2]
+        b = self.waypoints[idx, :, :2]  # (n, r, 2) segment ends
+        a = np.empty_like(b)  # segment starts: the origin, then each waypoint but the last
+        a[:, 0] = self.origin[idx, :2]
+        a[:, 1:] = b[:, :-1]
+        p = positions[:, None, :2]
         ab = b - a
-        denom = np.maximum(np.sum(ab * ab, axis=-1), 1e-12)
-        t = np.clip(np.sum((p - a) * ab, axis=-1) / denom, 0.0, 1.0)
-        dist = np.linalg.norm(a + t[..., None] * ab - p, axis=-1)
-        valid = np.arange(r)[None, :] < self.count[idx][:, None]
-        dist = np.where(valid, dist, np.inf)
+        denom = np.maximum(np.add.reduce(ab * ab, axis=-1), 1e-12)
+        t = np.minimum(np.maximum(np.add.reduce((p - a) * ab, axis=-1) / denom, 0.0), 1.0)
+        dist = _norm(a + t[..., None] * ab - p)
+        count = self.count[idx]
+        dist[np.arange(r) >= count[:, None]] = np.inf
         out = dist.min(axis=1) if n else np.zeros(0)
-        return np.where(self.has_goal(idx), out, 0.0)
+        return np.where(count > 0, out, 0.0)
 
     def advance(self, positions: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mark waypoints reached by ``positions``; returns (checkpoints passed, goal reached).
@@ -140,17 +148,19 @@ class Routes:
         Checkpoints count only in order; a drone reaching the goal wins whatever it skipped.
         """
         passed = np.zeros(len(idx), dtype=np.int64)
-        reached_goal = np.zeros(len(idx), dtype=bool)
-        has_goal = self.has_goal(idx)
-        goal_k = np.maximum(self.count[idx] - 1, 0)
-        goal_d = np.linalg.norm(self.waypoints[idx, goal_k] - positions, axis=1)
+        count = self.count[idx]
+        has_goal = count > 0
+        goal_k = np.maximum(count - 1, 0)
+        goal_d = _norm(self.waypoints[idx, goal_k] - positions)
         reached_goal = has_goal & (goal_d <= self.radii[idx, goal_k])
         # At most a few checkpoints can be passed in one step; loop until none is.
         for _ in range(self.waypoints.shape[1]):
             k = self.next[idx]
-            is_checkpoint = has_goal & (k < self.count[idx] - 1)
+            is_checkpoint = has_goal & (k < count - 1)
+            if not is_checkpoint.any():
+                break
             kk = np.minimum(k, self.waypoints.shape[1] - 1)
-            d = np.linalg.norm(self.waypoints[idx, kk] - positions, axis=1)
+            d = _norm(self.waypoints[idx, kk] - positions)
             hit = is_checkpoint & (d <= self.radii[idx, kk])
             if not hit.any():
                 break
@@ -160,7 +170,12 @@ class Routes:
 
     def checkpoints_reached(self, idx: np.ndarray) -> np.ndarray:
         """How many checkpoints drones ``idx`` have passed, in order."""
-        return np.minimum(self.next[idx], np.maximum(self.count[idx] - 1, 0))
+        return self._current(idx)
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(v, axis=-1)`` of real ``v``, bit for bit."""
+    return np.sqrt(np.add.reduce(v * v, axis=-1))
 
 
 def reward_terms(
