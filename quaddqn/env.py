@@ -241,6 +241,7 @@ class NavSimulator:
         self.n = n
         self.arena = arenas.load(config.arena)
         self.zone_names = self.arena.zone_names(config.zone)
+        self.zone_labels = np.array(self.zone_names, dtype=object)
         self.zones = [self.arena.zone(z) for z in self.zone_names]
         self.actions = ACTION_SETS[config.action_set]
         self.action_values = np.radians(np.array(self.actions.values_deg))
@@ -342,7 +343,7 @@ class NavSimulator:
             self.params,
             self.controller,
             self.noise,
-            self.rngs,
+            self.rngs[0] if self.n == 1 else self.rngs,  # the same draws, without the batching
             self.config.substeps,
             1.0 / self.config.physics_hz,
         )
@@ -411,7 +412,7 @@ class NavSimulator:
             "pitch_deg": np.degrees(pitch),
             "yaw_deg": np.degrees(yaw),
             "episode_step": self.steps.copy(),
-            "zone": np.array([self.zone_names[z] for z in self.zone_of], dtype=object),
+            "zone": self.zone_labels[self.zone_of],
             "contact_point": np.asarray(contact.point).copy(),
             "contact_normal": np.asarray(contact.normal).copy(),
             "contact_depth_m": np.asarray(contact.depth).copy(),
@@ -568,7 +569,7 @@ class QuadNavEnv(gym.Env):
         reward, terminated, truncated, info = self.sim.step(np.array([int(action)]))
         self._trajectory.append(self.sim.state[0, 0:3].copy())
         self._last_action, self._last_reward = int(action), float(reward[0])
-        info = {k: _scalar(v[0]) for k, v in info.items()}
+        info = {k: _first(v) for k, v in info.items()}
         return self._obs(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def _obs(self) -> dict[str, np.ndarray]:
@@ -610,12 +611,16 @@ class QuadNavEnv(gym.Env):
             self._view = None
 
 
-def _scalar(value: Any) -> Any:
-    if isinstance(value, np.ndarray) and value.ndim > 0:
-        return value.copy()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
+def _first(value: Any) -> Any:
+    """Drone 0's entry of a batched info value: a row copied, a NumPy scalar as a Python one."""
+    if isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype != object:
+        return value[:1].tolist()[0]  # the .item() of value[0], with less overhead
+    first = value[0]
+    if isinstance(first, np.ndarray) and first.ndim > 0:
+        return first.copy()
+    if isinstance(first, np.generic):
+        return first.item()
+    return first
 
 
 class NavVectorEnv(VectorEnv):
