@@ -30,10 +30,25 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
+# The main job on a built-in default: a short training on Wobbles zone A, then its evaluation
+# beside the reactive baseline, a replay and the paper's figures, all under runs/demo/.
+DEMO := runs/demo
 demo: $(STAMP)
-	$(BIN)/quaddqn arena list
-	$(BIN)/quaddqn arena show wobbles --zone D --out runs/demo/wobbles_D.png
-	$(BIN)/quaddqn arena export wobbles --out runs/demo/wobbles.glb
+	rm -rf $(DEMO)/train
+	$(BIN)/quaddqn train --arena wobbles --zone A --episodes $(DEMO_EPISODES) --run-dir $(DEMO)/train
+	$(BIN)/quaddqn eval $(DEMO)/train/best.pt --episodes 50 --json $(DEMO)/eval.json
+	$(BIN)/quaddqn eval --policy reactive --arena wobbles --zone A --episodes 50 --json $(DEMO)/reactive.json
+	$(BIN)/quaddqn replay $(DEMO)/train/best.pt --out $(DEMO)/episode.gif
+	$(BIN)/quaddqn plot $(DEMO)/train --out $(DEMO)/plots
+	$(BIN)/quaddqn arena show wobbles --out $(DEMO)/wobbles.png
+
+DEMO_EPISODES ?= 600
+
+bench: $(STAMP)
+	$(BIN)/quaddqn bench render --json runs/bench/render.json
+	$(BIN)/quaddqn bench physics --json runs/bench/physics.json
+	$(BIN)/quaddqn bench env --json runs/bench/env.json
+	$(BIN)/quaddqn bench train --json runs/bench/train.json
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
