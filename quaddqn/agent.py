@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quaddqn.checkpoint import load_checkpoint
+from quaddqn.checkpoint import first_line, load_checkpoint
 from quaddqn.dqn import DQNConfig, DQNLearner
 from quaddqn.env import ACTION_SETS, NavConfig
 from quaddqn.errors import QuaddqnError
@@ -21,14 +21,19 @@ def load_policy(
     """The env config recorded in checkpoint ``path`` (arena/zone replaced if given) and its
     greedy policy. The checkpoint is loaded with ``weights_only=True``: it cannot run code."""
     path = Path(path)
-    payload = load_checkpoint(path, required=("kind", "config", "model"))
+    payload = load_checkpoint(path, required=("kind",))
     if payload["kind"] != POLICY_KIND:
         raise QuaddqnError(
             f"{path}: kind: {payload['kind']!r} is not a policy checkpoint "
             f"(use latest.pt or best.pt)"
         )
+    for key in ("config", "model"):
+        if key not in payload:
+            raise QuaddqnError(f"{path}: {key}: missing from the checkpoint")
     config = payload["config"]
-    if not isinstance(config, dict) or "env" not in config or "dqn" not in config:
+    if not isinstance(config, dict) or not all(
+        isinstance(config.get(k), dict) for k in ("env", "dqn")
+    ):
         raise QuaddqnError(f"{path}: config: missing its env or dqn table")
     env_data = dict(config["env"])
     if arena is not None:
@@ -41,10 +46,9 @@ def load_policy(
     learner = DQNLearner(n_actions, dqn_config, image_hw=(env_config.height, _width(env_config)))
     try:
         learner.online.load_state_dict(payload["model"])
-    except (RuntimeError, KeyError, TypeError) as exc:
-        first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+    except (RuntimeError, KeyError, TypeError, AttributeError, ValueError) as exc:
         raise QuaddqnError(
-            f"{path}: model: does not fit the network its config describes ({first})"
+            f"{path}: model: does not fit the network its config describes ({first_line(exc)})"
         ) from None
     learner.online.eval()
 

@@ -131,8 +131,7 @@ class _WriteProbe:
 def _reason(exc: BaseException) -> str:
     if isinstance(exc, OSError) and exc.strerror:
         return exc.strerror
-    text = str(exc).strip()
-    return text.splitlines()[0][:200] if text else type(exc).__name__
+    return first_line(exc)
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -184,6 +183,15 @@ def load_checkpoint(
         if key not in payload:
             raise QuaddqnError(f"{path}: {key}: missing from the checkpoint")
     return payload
+
+
+def first_line(exc: BaseException) -> str:
+    """The first informative line of an error, for a one-line message (torch's
+    ``load_state_dict`` opens with a heading that ends in a colon)."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    if len(lines) > 1 and lines[0].endswith(":"):
+        lines = lines[1:]
+    return lines[0][:160] if lines else type(exc).__name__
 
 
 def numpy_rng_state(generator: np.random.Generator) -> dict[str, Any]:

@@ -6,6 +6,7 @@ line on stderr and the process exits with code 2, never with a traceback.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -18,8 +19,23 @@ EXIT_NOT_BUILT = 3
 EXIT_INTERRUPTED = 130
 
 
+def _usage_error(exc: click.UsageError) -> None:
+    """A bad flag or value as one line on stderr (click prints three)."""
+    hint = f" (see {exc.ctx.command_path} --help)" if exc.ctx is not None else ""
+    click.echo(f"quaddqn: error: {exc.format_message()}{hint}", err=True)
+
+
 class _Group(click.Group):
     """A click group that turns project errors into one line on stderr and exit code 2."""
+
+    def make_context(self, info_name, args, parent=None, **extra) -> click.Context:
+        try:
+            return super().make_context(info_name, args, parent=parent, **extra)
+        except click.exceptions.NoArgsIsHelpError:
+            raise
+        except click.UsageError as exc:  # the group's own flags, e.g. quaddqn --bogus
+            _usage_error(exc)
+            sys.exit(EXIT_USAGE)
 
     def invoke(self, ctx: click.Context):
         try:
@@ -27,9 +43,34 @@ class _Group(click.Group):
         except QuaddqnError as exc:
             click.echo(f"quaddqn: error: {exc}", err=True)
             ctx.exit(EXIT_USAGE)
+        except click.exceptions.NoArgsIsHelpError:
+            raise
+        except click.UsageError as exc:  # a subcommand's flags and values
+            _usage_error(exc)
+            ctx.exit(EXIT_USAGE)
+        except OSError as exc:  # the net under paths no command checked up front
+            if exc.filename is None:
+                raise
+            click.echo(f"quaddqn: error: {exc.filename}: {exc.strerror}", err=True)
+            ctx.exit(EXIT_USAGE)
         except KeyboardInterrupt:
             click.echo("quaddqn: interrupted", err=True)
             ctx.exit(EXIT_INTERRUPTED)
+
+
+def _writable(path: Path, flag: str, folder: bool = False) -> Path:
+    """``path`` once the folder it goes in (``path`` itself for ``folder``) exists and is
+    writable, so that an output that cannot be written fails before the work, naming ``flag``."""
+    target = path if folder else path.parent
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise QuaddqnError(
+            f"{path}: {flag}: cannot create the folder {target}: {exc.strerror}"
+        ) from None
+    if not os.access(target, os.W_OK):
+        raise QuaddqnError(f"{path}: {flag}: the folder {target} is not writable")
+    return path
 
 
 def _not_built(what: str) -> None:
@@ -267,9 +308,11 @@ def evaluate(ckpt, policy, arena, zone, episodes, seed, json_path, record_dir, n
     from quaddqn.bench import write_json
     from quaddqn.evaluate import format_table, run_episodes, summarise
 
-    config, act, _ = _policy_from(ckpt, policy, arena, zone, seed)
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
+        _writable(json_path, "--json")
+    if record_dir is not None:
+        _writable(record_dir, "--record", folder=True)
+    config, act, _ = _policy_from(ckpt, policy, arena, zone, seed)
     rows = run_episodes(config, act, episodes, seed=seed, num_envs=num_envs, record_dir=record_dir)
     summary = summarise(rows)
     who = str(ckpt) if ckpt is not None else f"policy {policy}"
@@ -300,7 +343,7 @@ def replay(source, policy, arena, zone, seed, out) -> None:
     from quaddqn.playback import check_video_path, write_video
     from quaddqn.recording import Recording
 
-    check_video_path(out)
+    _writable(check_video_path(out), "--out")
     labels = None
     if source is not None and source.suffix == ".npz":
         if policy is not None:
@@ -335,6 +378,8 @@ def plot(run_dir, out_dir, window) -> None:
     """Plot a run's learning curves and the paper's roll/pitch/yaw figures."""
     from quaddqn.plots import plot_run
 
+    if out_dir is not None:
+        _writable(out_dir, "--out", folder=True)
     for path in plot_run(run_dir, out_dir, window):
         click.echo(f"wrote {path}")
 
@@ -451,6 +496,7 @@ def arena_show(name: str, zone: str | None, out: Path) -> None:
     from quaddqn import arena as arenas
     from quaddqn.maps import draw_map
 
+    _writable(out, "--out")
     loaded = arenas.load(name)
     zones = [loaded.zone(zone).name] if zone else list(loaded.zones)
     draw_map(loaded, zones, out)
@@ -471,6 +517,7 @@ def arena_export(name: str, zone: str | None, out: Path) -> None:
     from quaddqn import arena as arenas
     from quaddqn.mesh import export_mesh
 
+    _writable(out, "--out")
     loaded = arenas.load(name)
     zones = [loaded.zone(zone).name] if zone else list(loaded.zones)
     mesh = export_mesh(loaded, zones, out)
@@ -507,6 +554,7 @@ def arena_depth(name: str, zone: str | None, pose: str, out: Path, planar: bool,
     suffix = out.suffix.lower()
     if suffix not in (".png", ".npy"):
         raise QuaddqnError(f"{out}: --out: unknown depth format {out.suffix!r} (use .png or .npy)")
+    _writable(out, "--out")
     try:
         x, y, z, yaw_deg = (float(part) for part in pose.split(","))
     except ValueError:

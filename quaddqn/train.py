@@ -37,6 +37,7 @@ import torch
 from quaddqn import config as configs
 from quaddqn.agent import POLICY_KIND
 from quaddqn.checkpoint import (
+    first_line,
     load_checkpoint,
     numpy_rng_state,
     remove_stale_temporaries,
@@ -248,7 +249,7 @@ class Trainer:
             self.learner.online.load_state_dict(payload["model"])
         except (RuntimeError, KeyError, TypeError, AttributeError, ValueError) as exc:
             raise QuaddqnError(
-                f"{path}: model: does not fit this network ({_first_line(exc)})"
+                f"{path}: model: does not fit this network ({first_line(exc)})"
             ) from None
         if not _finite_weights(self.learner.online):
             raise QuaddqnError(f"{path}: model: holds non-finite weights")
@@ -416,7 +417,7 @@ class Trainer:
         except (RuntimeError, KeyError, TypeError, AttributeError, ValueError, IndexError) as exc:
             raise QuaddqnError(
                 f"{self.run_dir / 'resume.pt'}: does not fit the run its config describes "
-                f"({_first_line(exc)})"
+                f"({first_line(exc)})"
             ) from None
         if not _finite_weights(self.learner.online):
             raise QuaddqnError(f"{self.run_dir / 'resume.pt'}: learner: non-finite weights")
@@ -561,11 +562,6 @@ class _StopRequest:
 
 def _finite_weights(network: torch.nn.Module) -> bool:
     return all(bool(torch.isfinite(p).all()) for p in network.state_dict().values())
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0][:160] if text else type(exc).__name__
 
 
 def _truncate_metrics(path: Path, episodes: int) -> None:
