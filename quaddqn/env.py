@@ -42,6 +42,9 @@ Starting state
 Episode end
     Termination: collision (any surface, at any substep), goal reached, more than
     ``off_route_m`` from the route, or ``too_far_m`` further from the goal than at the start.
+    A physics state that turns non-finite ends the episode too, penalised as a collision, with
+    end reason ``non_finite``; the drone is parked at its last finite position, so that the
+    reward, observation and info stay finite.
     Truncation: the step limit, ``max_steps``, or ``curriculum_base + curriculum_slope *
     episode`` (capped at ``max_steps``) when ``curriculum_base > 0`` (the paper's authors used
     1000 + 20 episode).
@@ -80,6 +83,9 @@ from quaddqn.tasks import (
     reward_terms,
     weigh,
 )
+
+#: End reason of an episode whose physics state turned non-finite (NaN or inf).
+END_NON_FINITE = "non_finite"
 
 
 @dataclass(frozen=True)
@@ -347,14 +353,17 @@ class NavSimulator:
             self.config.substeps,
             1.0 / self.config.physics_hz,
         )
+        bad = None
+        if not np.all(np.isfinite(self.state)):
+            bad = ~np.all(np.isfinite(self.state), axis=1)
+            before, to_go_before = self._park(bad, before, to_go_before)
         positions = self.state[:, 0:3]
         self.time_s += self.config.control_period_s
         self.steps += 1
         self.path_m += np.linalg.norm(positions - before, axis=1)
         self.min_clearance_m = np.minimum(self.min_clearance_m, self._clearance(idx))
         collided = np.asarray(contact.hit, dtype=bool)
-        if not np.all(np.isfinite(self.state)):
-            bad = ~np.all(np.isfinite(self.state), axis=1)
+        if bad is not None:
             collided = collided | bad
         checkpoints, reached_goal = self.routes.advance(positions, idx)
         reached_goal &= ~collided
@@ -381,6 +390,8 @@ class NavSimulator:
             self.config.off_route_m,
             self.config.too_far_m,
         )
+        if bad is not None:
+            reasons[bad] = END_NON_FINITE
         terminated = reasons != END_NONE
         truncated = ~terminated & (self.steps >= self.limit)
         reasons[truncated] = END_TIME_LIMIT
@@ -390,6 +401,19 @@ class NavSimulator:
         self.frames[:, -1] = frame
         info = self._info(reasons, terms, reached_goal, collided, contact)
         return reward, terminated, truncated, info
+
+    def _park(
+        self, bad: np.ndarray, before: np.ndarray, to_go_before: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Put drones ``bad`` (n,) bool, whose state is non-finite, at rest where they were
+        before the step (at their start if that is not finite either); returns the step's start
+        positions and route-to-go with theirs replaced, so they move 0 m and make no progress."""
+        known = np.all(np.isfinite(before), axis=1)[:, None]
+        before = np.where(bad[:, None], np.where(known, before, self.routes.origin), before)
+        yaw = np.nan_to_num(_yaw(self.state[bad, 6:10]), nan=0.0, posinf=0.0, neginf=0.0)
+        self.state[bad] = dynamics.hover_state(int(bad.sum()), before[bad], yaw, self.params)
+        to_go_before = np.where(bad, self.routes.to_go(before, self.world), to_go_before)
+        return before, to_go_before
 
     def _clearance(self, idx: np.ndarray) -> np.ndarray:
         return clearance(self.batch, idx, self.state[idx, 0:3]) - self.params.radius_m

@@ -437,3 +437,49 @@ def test_tempfile_module_is_the_one_checkpoint_uses():
     # The read-only case above patches checkpoint.tempfile.mkstemp; make sure that is the real
     # module (a refactor to another API would make that test vacuous).
     assert checkpoint.tempfile is tempfile
+
+
+# ---------------------------------------------------------------- non-finite physics
+
+#: One column of each part of the state (quaddqn.dynamics: POS, VEL, QUAT, RATE, MOTOR).
+STATE_COLUMNS = {"position": 0, "velocity": 4, "quaternion": 7, "body_rate": 11, "motor": 14}
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf])
+@pytest.mark.parametrize("column", list(STATE_COLUMNS.values()), ids=list(STATE_COLUMNS))
+def test_a_non_finite_physics_state_ends_the_episode_and_stays_contained(column, value):
+    from quaddqn.env import NavVectorEnv
+
+    poisoned, clean = NavVectorEnv(3, TINY_ENV), NavVectorEnv(3, TINY_ENV)
+    for env in (poisoned, clean):
+        env.reset(seed=5)
+        env.step(np.array([2, 2, 2]))
+    poisoned.sim.state[1, column] = value
+    actions = np.array([0, 4, 1])
+    obs, reward, terminated, truncated, info = poisoned.step(actions)
+    clean_obs, clean_reward, *_ = clean.step(actions)
+    assert terminated[1] and info["end_reason"][1] == "non_finite"
+    assert info["collision"][1] and not truncated[1]
+    assert reward[1] == pytest.approx(-TINY_ENV.rewards.collision, abs=0.5)
+    for key in ("path_length_m", "min_clearance_m", "roll_deg", "pitch_deg", "yaw_deg"):
+        assert np.all(np.isfinite(info[key])), key
+    assert np.all(np.isfinite(info["final_obs"]["goal"]))
+    assert np.all(np.isfinite(poisoned.sim.state)) and np.all(np.isfinite(obs["goal"]))
+    # The other drones fly on exactly as if nothing had happened.
+    for i in (0, 2):
+        assert reward[i] == clean_reward[i]
+        np.testing.assert_array_equal(obs["depth"][i], clean_obs["depth"][i])
+
+
+def test_training_through_non_finite_physics_keeps_the_losses_finite(tmp_path):
+    trainer = Trainer(tiny(10_000), tmp_path / "run", seed=2)
+    trainer.start()
+    reasons = []
+    for step in range(60):
+        if step % 7 == 3:
+            trainer.env.sim.state[step % NUM_ENVS, 4] = np.nan
+        reasons += [row["end_reason"] for row in trainer.step()]  # raises on a non-finite loss
+    assert reasons.count("non_finite") >= 5
+    assert trainer.learner.updates > 0
+    assert all(np.isfinite(v) for v in trainer.last_losses.values())
+    trainer.save()
