@@ -2,9 +2,9 @@
 
 Poses are random positions in the zone, 0.3 m clear of every obstacle, any yaw, roll and pitch
 up to 10 deg: the attitudes of a flying drone. Each figure is the best of a few timing windows
-(wall clock), so that other load on a shared machine costs it as little as possible; compare
-figures only within one run. The brute-force NumPy reference is timed in the same run as the
-yardstick.
+(wall clock), taken in interleaved rounds, so that other load on a shared machine costs it as
+little as possible; compare figures only within one run. The brute-force NumPy reference is
+timed in the same run as the yardstick.
 
 The obstacle scaling renders random forests of boxes and cylinders (footprints 0.3 to 1.2 m,
 random yaw and height) with 50 and with 500 obstacles: at equal density (the 500 stand on ten
@@ -88,20 +88,35 @@ def forest(bounds: np.ndarray, n: int, rng: np.random.Generator) -> Scene:
     return Scene(bounds, boxes, cylinders)
 
 
-def _best_rate(work, frames_per_call: int, window_s: float, repeats: int) -> float:
-    """Frames per wall-clock second of ``work()``: the best of ``repeats`` windows."""
-    work()  # compile (or load the cache) and warm up outside the timing
-    best = 0.0
-    for _ in range(repeats):
-        calls = 0
-        begin = time.perf_counter()
-        while True:
-            work()
-            calls += 1
-            elapsed = time.perf_counter() - begin
-            if elapsed >= window_s:
-                break
-        best = max(best, calls * frames_per_call / elapsed)
+def _window(work, frames_per_call: int, window_s: float) -> float:
+    """Frames per wall-clock second of ``work()`` over one window of ``window_s``."""
+    calls, begin = 0, time.perf_counter()
+    while True:
+        work()
+        calls += 1
+        elapsed = time.perf_counter() - begin
+        if elapsed >= window_s:
+            return calls * frames_per_call / elapsed
+
+
+def _best_rates(measures: dict, window_s: float, repeats: int) -> dict:
+    """The best of ``repeats`` windows of each measure ``name: (threads, work, frames)``.
+
+    Rounds interleave the measures, so that a burst of other load on the machine spoils one
+    window of each rather than every window of one.
+    """
+    best = dict.fromkeys(measures, 0.0)
+    threads = numba_threads()
+    try:
+        for round_ in range(repeats + 1):
+            for name, (n_threads, work, frames) in measures.items():
+                numba.set_num_threads(n_threads)
+                if round_ == 0:
+                    work()  # compile (or load the cache) and warm up outside the timing
+                else:
+                    best[name] = max(best[name], _window(work, frames, window_s))
+    finally:
+        numba.set_num_threads(threads)
     return best
 
 
@@ -150,40 +165,37 @@ def run(
     zone_scene = arenas.load(arena).zone(zone).scene
     bench = _Bench(zone_scene, poses, camera, rng)
     threads = numba_threads()
-    result: dict = {"arena": arena, "zone": zone, "poses": poses, "image": "84x84"}
-    result["frames_per_s"] = _best_rate(bench.batched, poses, window_s, repeats)
-    result["frames_per_s_n1"] = _best_rate(bench.single, 1, window_s, repeats)
-    result["threads"] = threads
-    try:
-        numba.set_num_threads(1)
-        one_thread = _best_rate(bench.batched, poses, window_s, repeats)
-        result["frames_per_s_1thread"] = one_thread
-        result["frames_per_s_1thread_n1"] = _best_rate(bench.single, 1, window_s, repeats)
-        if numba.config.NUMBA_NUM_THREADS >= 2:
-            numba.set_num_threads(2)
-            two = _best_rate(bench.batched, poses, window_s, repeats)
-            result["speedup_2threads"] = two / one_thread
-        numba.set_num_threads(1)
-        lo, hi = zone_scene.bounds
-        spread_hi = lo + (hi - lo) * [math.sqrt(MANY / FEW), math.sqrt(MANY / FEW), 1.0]
-        few = _Bench(forest(zone_scene.bounds, FEW, rng), poses, camera, rng)
-        spread = _Bench(forest(np.array([lo, spread_hi]), MANY, rng), poses, camera, rng)
-        dense = _Bench(forest(zone_scene.bounds, MANY, rng), poses, camera, rng)
-        few_rate = _best_rate(few.batched, poses, window_s, repeats)
-        spread_rate = _best_rate(spread.batched, poses, window_s, repeats)
-        dense_rate = _best_rate(dense.batched, poses, window_s, repeats)
-        result["obstacle_cost_ratio"] = few_rate / spread_rate
-        result["obstacle_cost_ratio_same_room"] = few_rate / dense_rate
-    finally:
-        numba.set_num_threads(threads)
+    lo, hi = zone_scene.bounds
+    spread_hi = lo + (hi - lo) * [math.sqrt(MANY / FEW), math.sqrt(MANY / FEW), 1.0]
+    few = _Bench(forest(zone_scene.bounds, FEW, rng), poses, camera, rng)
+    spread = _Bench(forest(np.array([lo, spread_hi]), MANY, rng), poses, camera, rng)
+    dense = _Bench(forest(zone_scene.bounds, MANY, rng), poses, camera, rng)
     n_reference = min(poses, 4)
-    result["reference_frames_per_s"] = _best_rate(
-        lambda: render_reference(
-            zone_scene, bench.positions[:n_reference], bench.quats[:n_reference], camera
-        ),
-        n_reference,
-        window_s,
-        1,
-    )
+    measures = {
+        "frames_per_s": (threads, bench.batched, poses),
+        "frames_per_s_n1": (threads, bench.single, 1),
+        "frames_per_s_1thread": (1, bench.batched, poses),
+        "frames_per_s_1thread_n1": (1, bench.single, 1),
+        "few": (1, few.batched, poses),
+        "spread": (1, spread.batched, poses),
+        "dense": (1, dense.batched, poses),
+    }
+    if numba.config.NUMBA_NUM_THREADS >= 2:
+        measures["two"] = (2, bench.batched, poses)
+    rates = _best_rates(measures, window_s, repeats)
+
+    def reference() -> None:
+        render_reference(zone_scene, bench.positions[:n_reference], bench.quats[:n_reference])
+
+    result: dict = {"arena": arena, "zone": zone, "poses": poses, "image": "84x84"}
+    result["threads"] = threads
+    result.update((key, rates[key]) for key in measures if key.startswith("frames_per_s"))
+    if "two" in rates:
+        result["speedup_2threads"] = rates["two"] / rates["frames_per_s_1thread"]
+    result["obstacle_cost_ratio"] = rates["few"] / rates["spread"]
+    result["obstacle_cost_ratio_same_room"] = rates["few"] / rates["dense"]
+    result["reference_frames_per_s"] = _best_rates(
+        {"reference": (1, reference, n_reference)}, window_s, 1
+    )["reference"]
     result["load_avg_1min"] = os.getloadavg()[0]
     return result
