@@ -219,15 +219,7 @@ def _new_recording(env: NavVectorEnv, i: int) -> Recording:
 
 def format_table(summary: dict) -> str:
     """A small plain-text table of a summary (per zone if it has several)."""
-    cols = (
-        "episodes",
-        "success_rate",
-        "collision_rate",
-        "timeout_rate",
-        "mean_return",
-        "mean_length",
-        "mean_path_ratio",
-    )
+    cols = SUMMARY_KEYS
     head = ["zone"] + [c.replace("_rate", "").replace("mean_", "") for c in cols]
     lines = [head]
     groups = dict(summary.get("by_zone", {}))
