@@ -439,20 +439,50 @@ def bench_physics(
     _bench_report(run(drones=drones, seconds=seconds, arena=arena_name, zone=zone), json_path)
 
 
-@bench.command(
-    name="env", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+@bench.command(name="env")
+@click.option("--arena", "arena_name", default="wobbles", show_default=True, help="Arena.")
+@click.option("--zone", default="D", show_default=True, help="Zone of the arena.")
+@click.option(
+    "--drones",
+    type=click.IntRange(min=1),
+    default=16,
+    show_default=True,
+    help="Drones of the batched env.",
 )
-def bench_env() -> None:
-    """Env steps per second, one env and batched (not built yet)."""
-    _not_built("bench env")
+@click.option(
+    "--seconds",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=3.0,
+    show_default=True,
+    help="Wall-clock seconds each figure is timed over (best of 3 windows).",
+)
+@_json_option
+def bench_env(
+    arena_name: str, zone: str, drones: int, seconds: float, json_path: Path | None
+) -> None:
+    """Env steps per second: one QuadNavEnv and the batched NavVectorEnv (random actions)."""
+    from quaddqn.bench.env import run
+
+    _bench_report(run(arena=arena_name, zone=zone, drones=drones, seconds=seconds), json_path)
 
 
-@bench.command(
-    name="train", context_settings={"ignore_unknown_options": True, "allow_extra_args": True}
+@bench.command(name="train")
+@click.option("--arena", "arena_name", default="wobbles", show_default=True, help="Arena.")
+@click.option("--zone", default="A", show_default=True, help="Zone of the arena.")
+@click.option(
+    "--steps",
+    type=click.IntRange(min=1),
+    default=4000,
+    show_default=True,
+    help="Env steps (summed over drones) timed once learning runs.",
 )
-def bench_train() -> None:
-    """Env steps per second while training, beside Stable-Baselines3 (not built yet)."""
-    _not_built("bench train")
+@_json_option
+def bench_train(arena_name: str, zone: str, steps: int, json_path: Path | None) -> None:
+    """Env steps per second while the default Double DQN learns (SB3 side by side:
+    benchmarks/bench_train_sb3.py)."""
+    from quaddqn.bench.train import run
+
+    _bench_report(run(arena=arena_name, zone=zone, steps=steps), json_path)
 
 
 # ---------------------------------------------------------------- arenas
