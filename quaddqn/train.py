@@ -34,6 +34,11 @@ from typing import Any
 import numpy as np
 import torch
 
+try:
+    import fcntl
+except ImportError:  # not POSIX: run folders go unlocked
+    fcntl = None
+
 from quaddqn import config as configs
 from quaddqn.agent import POLICY_KIND
 from quaddqn.checkpoint import (
@@ -241,6 +246,7 @@ class Trainer:
         self.last_losses = {"td_loss": float("nan"), "q_values": float("nan")}
         self.obs: dict[str, np.ndarray] | None = None
         self.action_deg = np.array(self.env.sim.actions.values_deg)
+        self._lock: _RunLock | None = None
 
     # ------------------------------------------------------------ setup
     def _init_from(self, path: Path) -> None:
@@ -264,6 +270,7 @@ class Trainer:
             raise QuaddqnError(
                 f"{self.run_dir}: cannot create the run folder: {exc.strerror}"
             ) from None
+        self.lock()
         save_config(self.config, self.run_dir / "config.toml")
         write_text_atomic(self.run_dir / "metrics.csv", ",".join(METRIC_COLUMNS) + "\n")
         self.obs, _ = self.env.reset(seed=self.seed * 1000)
@@ -441,8 +448,24 @@ class Trainer:
         self.last_losses = dict(payload["last_losses"])
 
     # ------------------------------------------------------------ driver
+    def lock(self) -> None:
+        """Take the run folder's lock (once); see :class:`_RunLock`."""
+        if self._lock is None:
+            self._lock = _RunLock(self.run_dir)
+
     def run(self, progress: bool = True) -> dict:
-        """Train until the budget is spent; Ctrl-C (or SIGTERM) saves and stops cleanly."""
+        """Train until the budget is spent; Ctrl-C (or SIGTERM) saves and stops cleanly.
+
+        The run folder stays locked against other trainers until this returns or raises.
+        """
+        self.lock()
+        try:
+            return self._run(progress)
+        finally:
+            self._lock.release()
+            self._lock = None
+
+    def _run(self, progress: bool) -> dict:
         from torch.utils.tensorboard import SummaryWriter
         from tqdm import tqdm
 
@@ -540,6 +563,45 @@ class Trainer:
             save_checkpoint(self.run_dir / "best.pt", {**self.policy_payload(), "score": score})
 
 
+class _RunLock:
+    """An exclusive ``flock`` on ``RUN_DIR/.lock`` (which holds the owner's pid), so that a
+    second trainer in a live run folder is refused instead of interleaving two runs'
+    checkpoints. The kernel drops the lock when its process dies, SIGKILL included."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.fd: int | None = None
+        if fcntl is None:
+            return
+        path = run_dir / ".lock"
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise QuaddqnError(
+                f"{path}: cannot create the run folder's lock: {exc.strerror}"
+            ) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            owner = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise QuaddqnError(
+                f"{run_dir}: another quaddqn process (pid {owner}) is training in this run folder"
+            ) from None
+        except OSError as exc:  # a file system without locks: go on unlocked
+            logger.warning("%s: cannot lock the run folder: %s", run_dir, exc.strerror)
+            os.close(fd)
+            return
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self.fd = fd
+
+    def release(self) -> None:
+        """Drop the lock (closing the file drops the ``flock``)."""
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
 class _StopRequest:
     """SIGINT/SIGTERM set a flag the loop checks between steps, so a signal that lands inside
     native code (a Numba or torch call) is never lost; a second SIGINT interrupts at once."""
@@ -596,6 +658,7 @@ def resume(run_dir: Path, episodes: int | None = None, steps: int | None = None)
         }
     config = TrainConfig.from_dict(data, source=str(run_dir / "resume.pt"))
     trainer = Trainer(config, run_dir, seed=seed)
+    trainer.lock()
     trainer.load(payload)
     remove_stale_temporaries(run_dir)  # left by a run killed while it saved
     return trainer

@@ -483,3 +483,33 @@ def test_training_through_non_finite_physics_keeps_the_losses_finite(tmp_path):
     assert trainer.learner.updates > 0
     assert all(np.isfinite(v) for v in trainer.last_losses.values())
     trainer.save()
+
+
+# ---------------------------------------------------------------- one trainer a run folder
+
+
+def test_a_second_trainer_in_a_live_run_folder_is_refused(run_copy):
+    first = resume(run_copy, steps=200)
+    with pytest.raises(QuaddqnError, match=rf"another quaddqn process \(pid {os.getpid()}\)"):
+        resume(run_copy, steps=200)
+    (run_copy / ".resume.pt.live.tmp").write_bytes(b"the first trainer's write in flight")
+    with pytest.raises(QuaddqnError, match="another quaddqn process"):
+        resume(run_copy, steps=200)
+    assert (run_copy / ".resume.pt.live.tmp").exists(), "a live run's temporary was removed"
+    first.run(progress=False)  # releases the lock when it returns
+    assert resume(run_copy, steps=300).global_step == 200
+
+
+def test_the_lock_of_a_killed_trainer_is_gone_with_it(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY_TOML)
+    run = tmp_path / "run"
+    proc = _launch(["--config", str(config), "--run-dir", str(run), "--steps", "1000000"])
+    deadline = time.monotonic() + 120
+    while not (run / "resume.pt").is_file() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    result = CliRunner().invoke(main, ["train", "--resume", str(run), "--steps", "100"])
+    assert result.exit_code == 2 and f"(pid {proc.pid})" in result.stderr, result.output
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert resume(run, steps=10_000).global_step >= INTERVAL
