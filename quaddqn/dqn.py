@@ -124,16 +124,16 @@ class DQNConfig:
     gamma: float = 0.99
     batch_size: int = 32
     buffer_size: int = 100_000  # transitions (frames) kept; 100k at 84x84 is about 0.7 GB
-    learning_starts: int = 5_000  # env steps collected before the first gradient step
+    learning_starts: int = 2_000  # env steps collected before the first gradient step
     train_freq: int = 4  # env steps per round of gradient steps
     gradient_steps: int = 1  # gradient steps per round
     target_update_interval: int = 2_000  # env steps between target updates
     tau: float = 1.0  # 1: hard copy; < 1: Polyak averaging at each target update
     eps_start: float = 1.0
     eps_end: float = 0.05
-    eps_decay_steps: int = 50_000  # env steps of the linear decay
+    eps_decay_steps: int = 20_000  # env steps of the linear decay (about 300 early episodes)
     eps_fraction: float | None = None  # if set: decay over this fraction of the run's steps
-    n_step: int = 1  # n-step returns (1: the paper's one-step target)
+    n_step: int = 3  # n-step returns (1: the paper's one-step target; 3 learns faster here)
     huber: bool = True  # Huber (smooth L1) loss; false: mean squared error
     max_grad_norm: float = 10.0  # gradient clipping by global norm; <= 0: off
     double: bool = True  # Double DQN target; false: plain DQN max
