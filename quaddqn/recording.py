@@ -7,7 +7,9 @@ reward. Files load with ``allow_pickle=False``: a recording from a stranger is d
 
 from __future__ import annotations
 
+import math
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -93,6 +95,7 @@ class Recording:
                         f"{path}: recording version {version} is newer than this "
                         f"quaddqn reads ({RECORDING_VERSION})"
                     )
+                _check_arrays(path, data)
                 goal = data["goal"]
                 rec = cls(
                     scene=Scene(data["bounds"], data["boxes"], data["cylinders"], data["movers"]),
@@ -112,6 +115,24 @@ class Recording:
             raise
         except FileNotFoundError:
             raise QuaddqnError(f"{path}: no such recording") from None
-        except (OSError, ValueError, KeyError, EOFError) as exc:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
             raise QuaddqnError(f"{path}: not a quaddqn recording ({exc})") from None
         return rec
+
+
+def _check_arrays(path: Path, data) -> None:
+    """Raise QuaddqnError naming the first per-step array or setting of an ``.npz`` that does
+    not fit the others (a file not written by :meth:`Recording.save`, or damaged)."""
+    positions = data["positions"]
+    n = len(positions) if positions.ndim else 0
+    expected = {"positions": (n, 3), "yaws": (n,), "actions": (n,), "rewards": (n,)}
+    for key, shape in expected.items():
+        if data[key].shape != shape:
+            raise QuaddqnError(f"{path}: {key}: shape {data[key].shape}, expected {shape}")
+    depths = data["depths"]
+    if depths.ndim != 3 or len(depths) != n:
+        raise QuaddqnError(f"{path}: depths: shape {depths.shape}, expected ({n}, H, W)")
+    for key in ("control_period_s", "max_range_m"):
+        value = float(data[key])
+        if not (math.isfinite(value) and value > 0):
+            raise QuaddqnError(f"{path}: {key}: must be a finite number > 0, got {value}")

@@ -420,3 +420,82 @@ def test_batched_rollouts_are_the_same_on_one_thread_and_two():
     one = _rollout_hashes(1, 60)
     assert one == _rollout_hashes(2, 60)
     assert len({line.split()[1] for line in one}) == len(one)  # the arenas differ
+
+
+# ---------------------------------------------------------------- damaged recordings
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    from quaddqn.evaluate import run_episodes
+    from quaddqn.policies import make_policy
+
+    folder = tmp_path_factory.mktemp("recording")
+    config = NavConfig(zone="A", max_steps=6, width=52, height=52)
+    policy = make_policy("straight", config, np.random.default_rng(0))
+    run_episodes(config, policy, 1, num_envs=1, record_dir=folder)
+    return folder / "episode_0000.npz"
+
+
+def _npz(arrays: dict) -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def _damaged(kind: str, good: Path) -> bytes:
+    data = good.read_bytes()
+    arrays = dict(np.load(good))
+    n = len(arrays["positions"])
+    changes = {
+        "missing-key": {"positions": None},
+        "object-array": {"positions": np.array([None, 1], dtype=object)},
+        "flat-positions": {"positions": np.zeros(3)},
+        "short-yaws": {"yaws": arrays["yaws"][:1]},
+        "flat-depths": {"depths": np.zeros((n, 5))},
+        "zero-period": {"control_period_s": np.array(0.0)},
+        "nan-range": {"max_range_m": np.array(np.nan)},
+        "text-version": {"version": np.array("one")},
+        "newer-version": {"version": np.array(99)},
+    }
+    if kind == "truncated":
+        return data[: len(data) // 2]
+    if kind == "random-bytes":
+        return np.random.default_rng(1).integers(0, 256, 3000, np.uint8).tobytes()
+    for key, value in changes[kind].items():
+        if value is None:
+            del arrays[key]
+        else:
+            arrays[key] = value
+    return _npz(arrays)
+
+
+DAMAGED = [
+    "truncated",
+    "random-bytes",
+    "missing-key",
+    "object-array",
+    "flat-positions",
+    "short-yaws",
+    "flat-depths",
+    "zero-period",
+    "nan-range",
+    "text-version",
+    "newer-version",
+]
+
+
+@pytest.mark.parametrize("kind", DAMAGED)
+def test_damaged_recordings_are_one_line_errors(recording, tmp_path, kind):
+    path = tmp_path / "episode.npz"
+    path.write_bytes(_damaged(kind, recording))
+    line = _one_line_error(_invoke(["replay", str(path), "--out", str(tmp_path / "e.gif")]))
+    assert f"{path}: " in line, line
+    assert not (tmp_path / "e.gif").exists()
+
+
+def test_the_recording_fixture_replays(recording, tmp_path):
+    result = _invoke(["replay", str(recording), "--out", str(tmp_path / "e.gif")])
+    assert result.exit_code == 0, result.output
