@@ -641,25 +641,33 @@ def resume(run_dir: Path, episodes: int | None = None, steps: int | None = None)
     """A trainer restored from ``run_dir/resume.pt`` with its own recorded config; ``episodes``
     or ``steps`` replace its budget (a longer run, same dynamics)."""
     run_dir = Path(run_dir)
-    payload = load_checkpoint(
-        run_dir / "resume.pt", required=("kind", "config", "learner", "memory", "sim", "counters")
-    )
-    if payload.get("kind") != RESUME_KIND:
-        raise QuaddqnError(f"{run_dir / 'resume.pt'}: kind: not a resume checkpoint")
-    data, seed = payload["config"], payload.get("seed")
-    if not isinstance(data, dict) or not isinstance(data.get("run", {}), dict):
-        raise QuaddqnError(f"{run_dir / 'resume.pt'}: config: must be a table of tables")
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise QuaddqnError(f"{run_dir / 'resume.pt'}: seed: must be an integer, got {seed!r}")
-    if episodes is not None or steps is not None:
-        data = {
-            **data,
-            "run": {**data.get("run", {}), "episodes": episodes or 0, "steps": steps or 0},
-        }
-    config = TrainConfig.from_dict(data, source=str(run_dir / "resume.pt"))
-    trainer = Trainer(config, run_dir, seed=seed)
-    trainer.lock()
-    trainer.load(payload)
+    # Lock first: a live run's checkpoint is neither read half-way nor its temporaries removed.
+    lock = _RunLock(run_dir) if (run_dir / "resume.pt").is_file() else None
+    try:
+        payload = load_checkpoint(
+            run_dir / "resume.pt",
+            required=("kind", "config", "learner", "memory", "sim", "counters"),
+        )
+        if payload.get("kind") != RESUME_KIND:
+            raise QuaddqnError(f"{run_dir / 'resume.pt'}: kind: not a resume checkpoint")
+        data, seed = payload["config"], payload.get("seed")
+        if not isinstance(data, dict) or not isinstance(data.get("run", {}), dict):
+            raise QuaddqnError(f"{run_dir / 'resume.pt'}: config: must be a table of tables")
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise QuaddqnError(f"{run_dir / 'resume.pt'}: seed: must be an integer, got {seed!r}")
+        if episodes is not None or steps is not None:
+            data = {
+                **data,
+                "run": {**data.get("run", {}), "episodes": episodes or 0, "steps": steps or 0},
+            }
+        config = TrainConfig.from_dict(data, source=str(run_dir / "resume.pt"))
+        trainer = Trainer(config, run_dir, seed=seed)
+        trainer._lock = lock
+        trainer.load(payload)
+    except BaseException:
+        if lock is not None:
+            lock.release()
+        raise
     remove_stale_temporaries(run_dir)  # left by a run killed while it saved
     return trainer
 

@@ -352,6 +352,9 @@ def _kill_cycles(tmp_path: Path, kills: int, seed: int) -> dict:
             time.sleep(float(rng.uniform(0.0, 4.0)))
         else:  # anywhere in the training loop
             first_line = proc.stdout.readline()
+            if (run / "resume.pt").is_file():  # the live run's folder is locked against others
+                refused = CliRunner().invoke(main, ["train", "--resume", str(run)])
+                assert refused.exit_code == 2 and f"(pid {proc.pid})" in refused.stderr
             time.sleep(float(rng.uniform(0.0, 3.0)))
         proc.send_signal(signal.SIGKILL)
         out, err = proc.communicate(timeout=60)
@@ -363,6 +366,9 @@ def _kill_cycles(tmp_path: Path, kills: int, seed: int) -> dict:
             started_at = int(re.search(r"step (\d+)", out).group(1))
             assert started_at == last_step, out
         observed = _observed_step(run)
+        metrics = run / "metrics.csv"
+        if metrics.is_file():  # rows are written whole (line-buffered): no torn last row
+            assert metrics.read_text().endswith("\n"), "a torn row in metrics.csv"
         if torn and any(".pt." in name for name in _temporaries(run)):
             torn_writes += 1
         if not (run / "resume.pt").is_file():
@@ -379,12 +385,14 @@ def _kill_cycles(tmp_path: Path, kills: int, seed: int) -> dict:
 
 
 def _finish(run: Path, last_step: int, complete: bool) -> None:
-    """Resume once more, interrupt with SIGTERM (nothing lost), then (``complete``) run to the
-    budget."""
+    """Resume once more, check the live run's folder is locked, interrupt with SIGTERM (nothing
+    lost), then (``complete``) run to the budget."""
     proc = _launch(["--resume", str(run), "--steps", "1000000"])
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and _resume_step(run) <= last_step:
         time.sleep(0.1)
+    refused = CliRunner().invoke(main, ["train", "--resume", str(run)])  # the live run's folder
+    assert refused.exit_code == 2 and f"(pid {proc.pid})" in refused.stderr, refused.output
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
@@ -498,18 +506,3 @@ def test_a_second_trainer_in_a_live_run_folder_is_refused(run_copy):
     assert (run_copy / ".resume.pt.live.tmp").exists(), "a live run's temporary was removed"
     first.run(progress=False)  # releases the lock when it returns
     assert resume(run_copy, steps=300).global_step == 200
-
-
-def test_the_lock_of_a_killed_trainer_is_gone_with_it(tmp_path):
-    config = tmp_path / "tiny.toml"
-    config.write_text(TINY_TOML)
-    run = tmp_path / "run"
-    proc = _launch(["--config", str(config), "--run-dir", str(run), "--steps", "1000000"])
-    deadline = time.monotonic() + 120
-    while not (run / "resume.pt").is_file() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    result = CliRunner().invoke(main, ["train", "--resume", str(run), "--steps", "100"])
-    assert result.exit_code == 2 and f"(pid {proc.pid})" in result.stderr, result.output
-    proc.send_signal(signal.SIGKILL)
-    proc.communicate(timeout=60)
-    assert resume(run, steps=10_000).global_step >= INTERVAL

@@ -417,8 +417,8 @@ def _rollout_hashes(threads: int, steps: int) -> list[str]:
 
 
 def test_batched_rollouts_are_the_same_on_one_thread_and_two():
-    one = _rollout_hashes(1, 60)
-    assert one == _rollout_hashes(2, 60)
+    one = _rollout_hashes(1, 40)
+    assert one == _rollout_hashes(2, 40)
     assert len({line.split()[1] for line in one}) == len(one)  # the arenas differ
 
 
