@@ -25,19 +25,31 @@ def read_metrics(path: Path) -> dict[str, np.ndarray]:
     """Columns of a ``metrics.csv`` as arrays (numbers where they parse)."""
     path = Path(path)
     try:
-        with open(path, newline="") as handle:
-            rows = list(csv.DictReader(handle))
+        with open(path, newline="", encoding="utf-8") as handle:
+            reader = csv.DictReader(handle)
+            header = reader.fieldnames or []
+            rows = [row for row in reader if None not in row.values() and len(row) == len(header)]
     except FileNotFoundError:
         raise QuaddqnError(f"{path}: no such file (is this a run folder?)") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise QuaddqnError(f"{path}: not a readable metrics file ({exc})") from None
+    missing = [
+        c for c in ("episode", "return", "length", "success", "collision") if c not in header
+    ]
+    if missing:
+        raise QuaddqnError(f"{path}: {missing[0]}: missing column; not a quaddqn metrics file")
     if not rows:
         raise QuaddqnError(f"{path}: no finished episodes yet")
     columns: dict[str, np.ndarray] = {}
-    for key in rows[0]:
+    for key in header:
         values = [row[key] for row in rows]
         try:
             columns[key] = np.array([float(v) for v in values])
         except ValueError:
             columns[key] = np.array(values, dtype=object)
+    for key in ("episode", "return", "length", "success", "collision"):
+        if columns[key].dtype == object:
+            raise QuaddqnError(f"{path}: {key}: holds values that are not numbers")
     return columns
 
 

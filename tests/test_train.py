@@ -258,3 +258,20 @@ def test_missing_paths_are_one_line_errors(flags, tmp_path):
     )
     assert result.exit_code == 2
     assert len(result.output.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "content",
+    [
+        b"\xff\xfe garbage",
+        b"episode,return\n1,2\n",
+        b"",
+        b"episode,return,length,success,collision\n0,1.5,10,0,1\n1,abc,10,0,1\n",
+    ],
+)
+def test_plot_refuses_a_broken_metrics_file_in_one_line(tmp_path, content):
+    (tmp_path / "metrics.csv").write_bytes(content)
+    result = CliRunner().invoke(main, ["plot", str(tmp_path)])
+    assert result.exit_code == 2, result.output
+    assert len(result.output.strip().splitlines()) == 1
+    assert "metrics.csv" in result.output
