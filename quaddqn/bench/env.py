@@ -28,22 +28,29 @@ REPEATS = 3  # timing windows per figure
 ACTION_BLOCK = 4096  # random actions drawn ahead, used in turn
 
 
-def best_rate(work: Callable[[], int], seconds: float, repeats: int = REPEATS) -> float:
-    """Units per wall-clock second of ``work()`` (which returns the units it did): the best of
-    ``repeats`` windows of ``seconds / repeats`` each, after one untimed call (compilation,
-    caches, first allocations)."""
+def best_rates(
+    work: Callable[[], int], seconds: float, repeats: int = REPEATS
+) -> tuple[float, float]:
+    """Units per wall-clock second and per CPU second of this process (all its threads) of
+    ``work()``, which returns the units it did: the best of ``repeats`` windows of ``seconds /
+    repeats`` each, after one untimed call (compilation, caches, first allocations).
+
+    On a machine shared with other processes the CPU figure is what the process would reach
+    with the cores to itself, as long as it does not wait on its own threads.
+    """
     work()
     window = seconds / repeats
-    best = 0.0
+    best_wall = best_cpu = 0.0
     for _ in range(repeats):
-        done, begin = 0, time.perf_counter()
+        done, begin, cpu = 0, time.perf_counter(), time.process_time()
         while True:
             done += work()
             elapsed = time.perf_counter() - begin
             if elapsed >= window:
                 break
-        best = max(best, done / elapsed)
-    return best
+        best_wall = max(best_wall, done / elapsed)
+        best_cpu = max(best_cpu, done / max(time.process_time() - cpu, 1e-9))
+    return best_wall, best_cpu
 
 
 class SingleEnvSteps:
@@ -97,9 +104,13 @@ def run(
     ``steps_per_s`` (= ``batched_steps_per_s``: drone-steps per second of the vector env with
     ``drones`` drones, on ``threads`` Numba threads), ``single_steps_per_s`` (one QuadNavEnv;
     a one-drone step runs on the calling thread), ``batched_steps_per_s_1thread`` (the vector
-    env on one thread; absent when ``threads`` is 1), ``batching_gain`` (batched over single),
-    the episodes each finished (warm-up included), the step's shape, and the 1-minute load average
-    before and after (other processes share the cores).
+    env on one thread, and ``..._per_cpu_s_1thread``; absent when ``threads`` is 1),
+    ``batching_gain`` (batched over single),
+    ``single_steps_per_cpu_s`` and ``batched_steps_per_cpu_s`` (per CPU second of this process:
+    the rates with the cores to itself; spinning thread-team workers count as CPU), the
+    episodes each finished (warm-up included), the step's shape, the threading layer and OpenMP
+    wait policy, and the 1-minute load average before and after (other processes share the
+    cores).
     """
     if drones < 1 or not seconds > 0:
         raise QuaddqnError("bench env: --drones and --seconds: must be > 0")
@@ -117,17 +128,25 @@ def run(
         "physics_hz": config.physics_hz,
         "substeps_per_step": config.substeps,
         "image": f"{config.height}x{config.width}",
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY", "unset"),
     }
-    result["single_steps_per_s"] = best_rate(single, seconds)
-    result["batched_steps_per_s"] = best_rate(batched, seconds)
-    result["steps_per_s"] = result["batched_steps_per_s"]
-    result["batching_gain"] = result["batched_steps_per_s"] / result["single_steps_per_s"]
+    single_wall, single_cpu = best_rates(single, seconds)
+    batched_wall, batched_cpu = best_rates(batched, seconds)
+    result["single_steps_per_s"] = single_wall
+    result["batched_steps_per_s"] = batched_wall
+    result["steps_per_s"] = batched_wall
+    result["batching_gain"] = batched_wall / single_wall
+    result["single_steps_per_cpu_s"] = single_cpu
+    result["batched_steps_per_cpu_s"] = batched_cpu
     if threads > 1:
         try:
             numba.set_num_threads(1)
-            result["batched_steps_per_s_1thread"] = best_rate(batched, seconds)
+            wall, cpu = best_rates(batched, seconds)
+            result["batched_steps_per_s_1thread"] = wall
+            result["batched_steps_per_cpu_s_1thread"] = cpu
         finally:
             numba.set_num_threads(threads)
+    result["threading_layer"] = numba.threading_layer()
     result["single_episodes"] = single.episodes
     result["batched_episodes"] = batched.episodes
     result["load_avg_1min_before"] = load_before
