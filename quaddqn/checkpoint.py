@@ -85,6 +85,8 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
             torch.save(document, probe)
             handle.flush()
             os.fsync(handle.fileno())
+            # mkstemp makes the file private (0600); give it the permissions of any new file.
+            os.fchmod(handle.fileno(), 0o666 & ~_umask())
         os.replace(tmp_name, path)
     except (OSError, RuntimeError) as exc:
         Path(tmp_name).unlink(missing_ok=True)
@@ -95,6 +97,12 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
         raise
     _fsync_dir(path.parent)
     return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:

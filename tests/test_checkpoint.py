@@ -162,3 +162,27 @@ def test_missing_required_key(tmp_path):
     path = save_checkpoint(tmp_path / "c.pt", {"model": {}})
     with pytest.raises(QuaddqnError, match=r"c\.pt: optimizer: missing"):
         load_checkpoint(path, required=("model", "optimizer"))
+
+
+def test_the_shipped_checkpoint_evaluates_on_a_fresh_clone():
+    """checkpoints/ holds a trained zone D policy that eval and replay use without training."""
+    from pathlib import Path
+
+    from quaddqn.agent import load_policy
+    from quaddqn.evaluate import run_episodes
+
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "wobbles-D-seed0.pt"
+    config, act = load_policy(shipped)
+    assert config.arena == "wobbles" and config.zone == "D"
+    rows = run_episodes(config, act, 2, seed=0, num_envs=2)
+    assert len(rows) == 2 and all(r["length"] > 0 for r in rows)
+
+
+def test_saved_checkpoints_are_readable_like_any_new_file(tmp_path):
+    import os
+    import stat
+
+    path = save_checkpoint(tmp_path / "c.pt", {"x": 1})
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~mask
