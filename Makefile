@@ -42,7 +42,7 @@ demo: $(STAMP)
 	$(BIN)/quaddqn plot $(DEMO)/train --out $(DEMO)/plots
 	$(BIN)/quaddqn arena show wobbles --out $(DEMO)/wobbles.png
 
-DEMO_EPISODES ?= 600
+DEMO_EPISODES ?= 400
 
 bench: $(STAMP)
 	$(BIN)/quaddqn bench render --json runs/bench/render.json
