@@ -322,9 +322,10 @@ def _gather(
     ix1 = min(max(int(math.floor((px + reach + pad - x0) / cell)), 0), nx - 1)
     iy0 = min(max(int(math.floor((py - reach - pad - y0) / cell)), 0), ny - 1)
     iy1 = min(max(int(math.floor((py + reach + pad - y0) / cell)), 0), ny - 1)
-    # used_before[b]: used bins in [0, b) over two turns, so a span's use is one subtraction.
-    used_before = np.zeros(2 * AZIMUTH_BINS + 1, dtype=np.int64)
-    for b in range(2 * AZIMUTH_BINS):
+    # used_before[b]: used bins in [0, b) over three turns (a span [lo, hi] below has
+    # lo < 2 B and hi <= 3 B), so a span's use is one subtraction.
+    used_before = np.zeros(3 * AZIMUTH_BINS + 2, dtype=np.int64)
+    for b in range(3 * AZIMUTH_BINS + 1):
         used_before[b + 1] = used_before[b] + used[b % AZIMUTH_BINS]
     found = np.empty(cell_items.shape[1], dtype=np.int64)
     dist = np.empty(cell_items.shape[1])
