@@ -1,7 +1,13 @@
 """quaddqn: learn quadcopter obstacle avoidance from depth images with Double DQN."""
 
-from quaddqn.errors import QuaddqnError
-from quaddqn.registration import ENV_IDS, register_envs
+import os
+
+# OpenMP workers that spin while they wait collapse throughput on a shared 2-core machine (a
+# descheduled team member stalls the whole parallel region); set before Numba or torch load it.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from quaddqn.errors import QuaddqnError  # noqa: E402
+from quaddqn.registration import ENV_IDS, register_envs  # noqa: E402
 
 register_envs()
 

@@ -93,7 +93,8 @@ class RunConfig:
     checkpoint_interval: int = 20_000  # env steps between latest.pt/resume.pt writes
     best_window: int = 50  # episodes in the rolling success rate that picks best.pt
     device: str = "cpu"
-    threads: int = 0  # torch intra-op threads; 0: leave torch's default
+    threads: int = 1  # torch intra-op threads (1 is fastest on 2 cores: env and learner
+    # alternate, and two threads each oversubscribe them); 0: torch's default
 
     def __post_init__(self) -> None:
         if self.num_envs < 1:
