@@ -275,3 +275,56 @@ def test_plot_refuses_a_broken_metrics_file_in_one_line(tmp_path, content):
     assert result.exit_code == 2, result.output
     assert len(result.output.strip().splitlines()) == 1
     assert "metrics.csv" in result.output
+
+
+def test_init_starts_from_the_checkpoint_and_explores_from_a_lower_epsilon(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text(
+        "[env]\nmax_steps = 20\n[dqn]\nbuffer_size = 500\nlearning_starts = 16\n"
+        "batch_size = 8\nhidden = 32\nbf16 = false\n[run]\nnum_envs = 2\n"
+    )
+    runner = CliRunner()
+    first = tmp_path / "first"
+    result = runner.invoke(
+        main,
+        [
+            "train",
+            "--zone",
+            "A",
+            "--steps",
+            "40",
+            "--config",
+            str(config),
+            "--run-dir",
+            str(first),
+            "--quiet",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    second = tmp_path / "second"
+    result = runner.invoke(
+        main,
+        [
+            "train",
+            "--zone",
+            "B",
+            "--steps",
+            "4",
+            "--config",
+            str(config),
+            "--init",
+            str(first / "latest.pt"),
+            "--run-dir",
+            str(second),
+            "--quiet",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    import tomllib
+
+    resolved = tomllib.loads((second / "config.toml").read_text())
+    assert resolved["dqn"]["eps_start"] == 0.3
+    pretrained = load_checkpoint(first / "latest.pt")["model"]
+    started = load_checkpoint(second / "latest.pt")["model"]
+    for key in pretrained:  # 4 steps, no update yet: the weights are the pretrained ones
+        torch.testing.assert_close(pretrained[key], started[key], rtol=0, atol=0)
