@@ -101,7 +101,7 @@ def read_toml(path: Path) -> dict:
         raise QuaddqnError(f"{path.name}: not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise QuaddqnError(f"{path}: cannot read: {exc}") from None
-    except (RecursionError, ValueError, OverflowError):
-        raise QuaddqnError(
-            f"{path.name}: not a usable TOML file (nested too deeply or a number out of range)"
-        ) from None
+    except RecursionError:  # tomllib recurses once per level of nesting
+        raise QuaddqnError(f"{path}: not valid TOML: nested too deeply") from None
+    except (ValueError, OverflowError):
+        raise QuaddqnError(f"{path}: not valid TOML: a number out of range") from None

@@ -675,7 +675,4 @@ def resume(run_dir: Path, episodes: int | None = None, steps: int | None = None)
 
 def load_config_file(path: Path) -> dict:
     """A ``--config`` TOML file as a dict (checked when combined with the defaults)."""
-    try:
-        return configs.read_toml(path)
-    except RecursionError:  # tomllib recurses once per level of nesting
-        raise QuaddqnError(f"{path}: not valid TOML: nested too deeply") from None
+    return configs.read_toml(path)
