@@ -290,7 +290,6 @@ def _coverage(rot: np.ndarray, views: np.ndarray, used: np.ndarray) -> None:
 
 @njit(cache=True)
 def _gather(
-    n: int,
     w: int,
     px: float,
     py: float,
@@ -309,11 +308,13 @@ def _gather(
     bin_hi: np.ndarray,
     bin_count: np.ndarray,
 ) -> int:
-    """Collect pose ``n``'s obstacles within ``reach`` of ``(px, py)`` that its rays may hit.
+    """Collect the obstacles of world ``w`` within ``reach`` of a camera at ``(px, py)`` that
+    its rays may hit (in a ``used`` azimuth bin).
 
-    Fills row ``n`` of the candidate arrays, nearest first (current geometry, squared horizontal
-    distance to the footprint's bounding circle, azimuth-bin span) and counts the entries of
-    each used bin. Returns the number of candidates.
+    Fills the candidate arrays, nearest first: current geometry ``geo`` ``(cap, 9)``, ``kind``,
+    squared horizontal distance to the footprint's bounding circle ``dmin2``, azimuth-bin span
+    ``bin_lo``/``bin_hi``; adds each used bin's entries to ``bin_count`` ``(B,)``. Returns the
+    number of candidates.
     """
     max_boxes = boxes.shape[1]
     x0, y0, cell, pad = meta[w, 0], meta[w, 1], meta[w, 2], meta[w, 5]
@@ -377,25 +378,25 @@ def _gather(
     order = np.argsort(dist[:m])
     for j in range(m):
         item = found[order[j]]
-        g = geo[n, j]
+        g = geo[j]
         if item < max_boxes:
             b = boxes[w, item]
             g[0], g[1], g[2], g[3] = b[0], b[1], b[2] - b[5], b[2] + b[5]
             g[4], g[5], g[6], g[7] = b[3], b[4], box_trig[w, item, 0], box_trig[w, item, 1]
             g[8] = (b[3] * b[3] + b[4] * b[4]) * (1.0 + 1e-9)
-            kind[n, j] = _KIND_BOX
+            kind[j] = _KIND_BOX
         else:
             cyl = cylinders[w, item - max_boxes]
             g[0], g[1], g[2], g[3] = cyl[0], cyl[1], cyl[3], cyl[4]
             g[4], g[5], g[6], g[7] = cyl[2], cyl[2] * cyl[2], 0.0, 0.0
             g[8] = g[5]
-            kind[n, j] = _KIND_CYLINDER
-        dmin2[n, j] = dist[order[j]] * dist[order[j]]
+            kind[j] = _KIND_CYLINDER
+        dmin2[j] = dist[order[j]] * dist[order[j]]
         lo, hi = lo_of[order[j]], hi_of[order[j]]
-        bin_lo[n, j], bin_hi[n, j] = lo, hi
+        bin_lo[j], bin_hi[j] = lo, hi
         for b in range(lo, hi + 1):
             if used[b % AZIMUTH_BINS]:
-                bin_count[n, b % AZIMUTH_BINS] += 1
+                bin_count[b % AZIMUTH_BINS] += 1
     return m
 
 
@@ -410,31 +411,36 @@ def _inverse(d: float) -> float:
     return 1.0 / d if abs(d) > _PARALLEL else _HUGE
 
 
+# The per-pixel functions index arrays rather than take views of them: a view touches its
+# parent's reference count, and two threads doing that per pixel fight over one cache line.
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _hit_box(ox, oy, oz, dx, dy, dz, inv_dz, h2, g) -> float:
-    """Distance along the unit ray to the solid box ``g`` (0 from inside, inf on a miss)."""
-    px, py = ox - g[0], oy - g[1]
+def _hit_box(ox, oy, oz, dx, dy, dz, inv_dz, h2, geo, j) -> float:
+    """Distance along the unit ray to the solid box ``geo[j]`` (0 from inside, inf on a miss)."""
+    px, py = ox - geo[j, 0], oy - geo[j, 1]
     cross = px * dy - py * dx
-    if cross * cross > g[8] * h2:
+    if cross * cross > geo[j, 8] * h2:
         return np.inf  # the ray's horizontal line misses the footprint's bounding circle
-    c, s = g[6], g[7]
+    c, s, hx, hy = geo[j, 6], geo[j, 7], geo[j, 4], geo[j, 5]
     rx, ry = c * px + s * py, c * py - s * px
     inv_x, inv_y = _inverse(c * dx + s * dy), _inverse(c * dy - s * dx)
-    ta, tb = (-g[4] - rx) * inv_x, (g[4] - rx) * inv_x
-    tc, td = (-g[5] - ry) * inv_y, (g[5] - ry) * inv_y
-    te, tf = (g[2] - oz) * inv_dz, (g[3] - oz) * inv_dz
+    ta, tb = (-hx - rx) * inv_x, (hx - rx) * inv_x
+    tc, td = (-hy - ry) * inv_y, (hy - ry) * inv_y
+    te, tf = (geo[j, 2] - oz) * inv_dz, (geo[j, 3] - oz) * inv_dz
     tin = max(min(ta, tb), min(tc, td), min(te, tf))
     tout = min(max(ta, tb), max(tc, td), max(te, tf))
     return max(tin, 0.0) if (tin <= tout) & (tout >= 0.0) else np.inf
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _hit_cylinder(ox, oy, oz, dx, dy, dz, inv_dz, h2, g) -> float:
-    """Distance along the unit ray to the solid cylinder ``g`` (0 from inside, inf on a miss)."""
-    px, py = ox - g[0], oy - g[1]
+def _hit_cylinder(ox, oy, oz, dx, dy, dz, inv_dz, h2, geo, j) -> float:
+    """Distance along the unit ray to the solid cylinder ``geo[j]`` (0 from inside, inf on a
+    miss)."""
+    px, py = ox - geo[j, 0], oy - geo[j, 1]
     b = px * dx + py * dy
-    cc = px * px + py * py - g[5]
-    te, tf = (g[2] - oz) * inv_dz, (g[3] - oz) * inv_dz
+    cc = px * px + py * py - geo[j, 5]
+    te, tf = (geo[j, 2] - oz) * inv_dz, (geo[j, 3] - oz) * inv_dz
     if h2 > _PARALLEL:
         disc = b * b - h2 * cc
         root = math.sqrt(max(disc, 0.0))
@@ -455,109 +461,118 @@ def _exit(o: float, inv: float, lo: float, hi: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def _ray_setup(
-    o: np.ndarray,
-    m: np.ndarray,
-    bounds: np.ndarray,
-    dirs: np.ndarray,
-    t_limit: np.ndarray,
-    r: int,
-    row: np.ndarray,
-) -> None:
-    """World rays of image row ``r`` from ``o`` with attitude ``m``, in one branch-free pass.
+def _ray_setup(r, w, ox, oy, oz, rot, bounds, dirs, t_limit, row) -> None:
+    """World rays of image row ``r`` from ``(ox, oy, oz)`` in world ``w`` with attitude
+    ``rot``, in one branch-free (vectorised) pass.
 
     Fills ``row`` ``(7, W)``: direction x, y, z, 1/dz, horizontal length squared, distance to
     where the ray leaves the walls (or its range), and its azimuth bin.
     """
-    m00, m01, m02 = m[0, 0], m[0, 1], m[0, 2]
-    m10, m11, m12 = m[1, 0], m[1, 1], m[1, 2]
-    m20, m21, m22 = m[2, 0], m[2, 1], m[2, 2]
-    ox, oy, oz = o[0], o[1], o[2]
-    x0, y0, z0, x1, y1, z1 = (
-        bounds[0, 0],
-        bounds[0, 1],
-        bounds[0, 2],
-        bounds[1, 0],
-        bounds[1, 1],
-        bounds[1, 2],
-    )
+    m00, m01, m02 = rot[0, 0], rot[0, 1], rot[0, 2]
+    m10, m11, m12 = rot[1, 0], rot[1, 1], rot[1, 2]
+    m20, m21, m22 = rot[2, 0], rot[2, 1], rot[2, 2]
+    x0, y0, z0 = bounds[w, 0, 0], bounds[w, 0, 1], bounds[w, 0, 2]
+    x1, y1, z1 = bounds[w, 1, 0], bounds[w, 1, 1], bounds[w, 1, 2]
     quarter = AZIMUTH_BINS / 4.0
-    ray_x, ray_y, ray_z, inv_z, ray_h2, ray_t, ray_bin = (
-        row[0],
-        row[1],
-        row[2],
-        row[3],
-        row[4],
-        row[5],
-        row[6],
-    )
-    body_x, body_y, body_z, limit = dirs[0, r], dirs[1, r], dirs[2, r], t_limit[r]
-    for c in range(body_x.shape[0]):
-        bx, by, bz = body_x[c], body_y[c], body_z[c]
+    for c in range(dirs.shape[2]):
+        bx, by, bz = dirs[0, r, c], dirs[1, r, c], dirs[2, r, c]
         dx = m00 * bx + m01 * by + m02 * bz
         dy = m10 * bx + m11 * by + m12 * bz
         dz = m20 * bx + m21 * by + m22 * bz
         inv_dz = _inverse(dz)
-        ray_t[c] = min(
-            limit[c],
-            _exit(ox, _inverse(dx), x0, x1),
-            _exit(oy, _inverse(dy), y0, y1),
-            _exit(oz, inv_dz, z0, z1),
-        )
-        ray_x[c], ray_y[c], ray_z[c], inv_z[c] = dx, dy, dz, inv_dz
-        ray_h2[c] = dx * dx + dy * dy
-        ray_bin[c] = min(math.floor(_pseudo_angle(dx, dy) * quarter), AZIMUTH_BINS - 1)
+        walls = min(_exit(ox, _inverse(dx), x0, x1), _exit(oy, _inverse(dy), y0, y1))
+        row[5, c] = min(t_limit[r, c], walls, _exit(oz, inv_dz, z0, z1))
+        row[0, c], row[1, c], row[2, c], row[3, c] = dx, dy, dz, inv_dz
+        row[4, c] = dx * dx + dy * dy
+        row[6, c] = min(math.floor(_pseudo_angle(dx, dy) * quarter), AZIMUTH_BINS - 1)
+
+
+@njit(cache=True)
+def _work_arrays(cap: int):
+    """One pose's work arrays for up to ``cap`` candidates: attitude ``(3, 3)``, used bins
+    ``(B,)``, candidate geometry ``(cap, 9)``, kind, squared distance, bin span, ``bin_start``
+    ``(B + 1,)``."""
+    return (
+        np.empty((3, 3)),
+        np.empty(AZIMUTH_BINS, dtype=np.bool_),
+        np.empty((cap, _GEO)),
+        np.empty(cap, dtype=np.int64),
+        np.empty(cap),
+        np.empty(cap, dtype=np.int64),
+        np.empty(cap, dtype=np.int64),
+        np.empty(AZIMUTH_BINS + 1, dtype=np.int64),
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def _prepare(
+    n, world, positions, quats, views, reach, boxes, cylinders, meta, cell_start, cell_items,
+    box_trig, rot, used, geo, kind, dmin2, bin_lo, bin_hi, bin_start,
+) -> np.ndarray:  # fmt: skip
+    """Set up pose ``n`` in the given work arrays: attitude, used azimuth bins, candidates.
+
+    Returns the candidate indices filed by azimuth bin, ``bin_start`` ``(B + 1,)`` pointing
+    into them.
+    """
+    _quat_matrix(quats[n, 0], quats[n, 1], quats[n, 2], quats[n, 3], rot)
+    _coverage(rot, views, used)
+    bin_start[:] = 0
+    n_cand = _gather(
+        world[n], positions[n, 0], positions[n, 1], reach, boxes, cylinders, meta, cell_start,
+        cell_items, box_trig, used, geo, kind, dmin2, bin_lo, bin_hi, bin_start[1:],
+    )  # fmt: skip
+    for b in range(AZIMUTH_BINS):
+        bin_start[b + 1] += bin_start[b]
+    items = np.empty(bin_start[AZIMUTH_BINS], dtype=np.int64)
+    fill = bin_start[:AZIMUTH_BINS].copy()
+    for j in range(n_cand):
+        for b in range(bin_lo[j], bin_hi[j] + 1):
+            if used[b % AZIMUTH_BINS]:
+                items[fill[b % AZIMUTH_BINS]] = j
+                fill[b % AZIMUTH_BINS] += 1
+    return items
 
 
 @njit(cache=True, error_model="numpy")
 def _render_row(
-    o: np.ndarray,
-    m: np.ndarray,
-    bounds: np.ndarray,
-    dirs: np.ndarray,
-    t_limit: np.ndarray,
-    scale: np.ndarray,
-    r: int,
-    near: float,
-    max_range: float,
-    bin_start: np.ndarray,
-    items: np.ndarray,
-    geo: np.ndarray,
-    kind: np.ndarray,
-    dmin2: np.ndarray,
-    row: np.ndarray,
-    out: np.ndarray,
-) -> None:
-    """Depth of image row ``r`` into ``out`` ``(W,)`` float32 for one pose's candidates."""
-    ox, oy, oz = o[0], o[1], o[2]
+    n, r, world, positions, rot, bounds, dirs, t_limit, scale, near, max_range, bin_start,
+    items, geo, kind, dmin2, row, out,
+) -> None:  # fmt: skip
+    """Depth of image row ``r`` of pose ``n`` into ``out[n, r]`` (float32, m).
+
+    ``rot``, ``bin_start``, ``items``, ``geo``, ``kind``, ``dmin2`` are pose ``n``'s work arrays
+    (:func:`_prepare`); ``row`` ``(7, W)`` is scratch for :func:`_ray_setup`.
+    """
+    w = world[n]
+    ox, oy, oz = positions[n, 0], positions[n, 1], positions[n, 2]
+    width = out.shape[2]
     if not (
-        bounds[0, 0] <= ox <= bounds[1, 0]
-        and bounds[0, 1] <= oy <= bounds[1, 1]
-        and bounds[0, 2] <= oz <= bounds[1, 2]
+        bounds[w, 0, 0] <= ox <= bounds[w, 1, 0]
+        and bounds[w, 0, 1] <= oy <= bounds[w, 1, 1]
+        and bounds[w, 0, 2] <= oz <= bounds[w, 1, 2]
     ):
-        out[:] = max(min(0.0, max_range), near)  # the camera is inside the walls' solid
+        for c in range(width):
+            out[n, r, c] = max(min(0.0, max_range), near)  # the camera is inside the walls
         return
-    _ray_setup(o, m, bounds, dirs, t_limit, r, row)
-    ray_t = row[5]
-    for c in range(out.shape[0]):
+    _ray_setup(r, w, ox, oy, oz, rot, bounds, dirs, t_limit, row)
+    for c in range(width):
         b = int(row[6, c])
         first, last = bin_start[b], bin_start[b + 1]
         if first == last:
             continue
-        t = ray_t[c]
+        t = row[5, c]
         dx, dy, dz, inv_dz, h2 = row[0, c], row[1, c], row[2, c], row[3, c], row[4, c]
         for k in range(first, last):
             j = items[k]
             if dmin2[j] > t * t * h2 or t == 0.0:
                 break
             if kind[j] == _KIND_BOX:
-                t = min(t, _hit_box(ox, oy, oz, dx, dy, dz, inv_dz, h2, geo[j]))
+                t = min(t, _hit_box(ox, oy, oz, dx, dy, dz, inv_dz, h2, geo, j))
             else:
-                t = min(t, _hit_cylinder(ox, oy, oz, dx, dy, dz, inv_dz, h2, geo[j]))
-        ray_t[c] = t
-    depth_scale = scale[r]
-    for c in range(out.shape[0]):
-        out[c] = max(min(ray_t[c] * depth_scale[c], max_range), near)
+                t = min(t, _hit_cylinder(ox, oy, oz, dx, dy, dz, inv_dz, h2, geo, j))
+        row[5, c] = t
+    for c in range(width):
+        out[n, r, c] = max(min(row[5, c] * scale[r, c], max_range), near)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -590,7 +605,10 @@ def _render(
 ) -> int:
     """Render ``out[n] (H, W_total) float32`` for every pose; rebuild stale grids first.
 
-    Returns -1 if a world index is out of range (nothing rendered), else 0.
+    One parallel region a call, one chunk of work a thread: whole poses in turn (with the
+    thread's own work arrays, each frame written by one thread, so that threads share no cache
+    line they write), or, for a single pose, a band of its rows. Returns -1 if a world index is
+    out of range (nothing rendered), else 0.
     """
     n_poses = world.shape[0]
     n_worlds = version.shape[0]
@@ -604,51 +622,38 @@ def _render(
                 cylinder_sweep, meta, cell_start, cell_items, box_trig,
             )  # fmt: skip
             built[w] = version[w]
-    cap = cell_items.shape[1]
-    rot = np.empty((n_poses, 3, 3))
-    used = np.empty((n_poses, AZIMUTH_BINS), dtype=np.bool_)
-    geo = np.empty((n_poses, cap, _GEO))
-    kind = np.empty((n_poses, cap), dtype=np.int64)
-    dmin2 = np.empty((n_poses, cap))
-    bin_lo = np.empty((n_poses, cap), dtype=np.int64)
-    bin_hi = np.empty((n_poses, cap), dtype=np.int64)
-    n_cand = np.empty(n_poses, dtype=np.int64)
-    bin_start = np.zeros((n_poses, AZIMUTH_BINS + 1), dtype=np.int64)
-    for n in prange(n_poses):
-        _quat_matrix(quats[n, 0], quats[n, 1], quats[n, 2], quats[n, 3], rot[n])
-        _coverage(rot[n], views, used[n])
-        n_cand[n] = _gather(
-            n, world[n], positions[n, 0], positions[n, 1], reach, boxes, cylinders, meta,
-            cell_start, cell_items, box_trig, used[n], geo, kind, dmin2, bin_lo, bin_hi,
-            bin_start[:, 1:],
+    cap, height, width = cell_items.shape[1], dirs.shape[1], dirs.shape[2]
+    bands = n_poses == 1 and n_threads > 1
+    n_chunks = max(n_threads if bands else min(n_threads, n_poses), 1)
+    rot, used, geo, kind, dmin2, bin_lo, bin_hi, bin_start = _work_arrays(cap)
+    items = np.empty(0, dtype=np.int64)
+    if bands:  # every chunk reads these
+        items = _prepare(
+            0, world, positions, quats, views, reach, boxes, cylinders, meta, cell_start,
+            cell_items, box_trig, rot, used, geo, kind, dmin2, bin_lo, bin_hi, bin_start,
         )  # fmt: skip
-    total = 0
-    for n in range(n_poses):
-        bin_start[n, 0] = total
-        for b in range(AZIMUTH_BINS):
-            bin_start[n, b + 1] += bin_start[n, b]
-        total = bin_start[n, AZIMUTH_BINS]
-    items = np.empty(total, dtype=np.int64)
-    for n in prange(n_poses):
-        fill = bin_start[n, :AZIMUTH_BINS].copy()
-        for j in range(n_cand[n]):
-            for b in range(bin_lo[n, j], bin_hi[n, j] + 1):
-                if used[n, b % AZIMUTH_BINS]:
-                    items[fill[b % AZIMUTH_BINS]] = j
-                    fill[b % AZIMUTH_BINS] += 1
-    height = dirs.shape[1]
-    n_rows = n_poses * height
-    n_chunks = max(min(n_threads, n_rows), 1)
-    # Each chunk takes every n_chunks-th row (balanced over threads) with its own scratch.
-    scratch = np.empty((n_chunks, 7, dirs.shape[2]))
     for chunk in prange(n_chunks):
-        for i in range(chunk, n_rows, n_chunks):
-            n = i // height
-            _render_row(
-                positions[n], rot[n], bounds[world[n]], dirs, t_limit, scale, i - n * height,
-                near, max_range, bin_start[n], items, geo[n], kind[n], dmin2[n],
-                scratch[chunk], out[n, i - n * height],
-            )  # fmt: skip
+        row = np.empty((7, width))
+        if bands:
+            for r in range(chunk * height // n_chunks, (chunk + 1) * height // n_chunks):
+                _render_row(
+                    0, r, world, positions, rot, bounds, dirs, t_limit, scale, near, max_range,
+                    bin_start, items, geo, kind, dmin2, row, out,
+                )  # fmt: skip
+        else:
+            # This thread's own work arrays, reused pose after pose.
+            w_rot, w_used, w_geo, w_kind, w_dmin2, w_lo, w_hi, w_start = _work_arrays(cap)
+            for n in range(chunk, n_poses, n_chunks):
+                w_items = _prepare(
+                    n, world, positions, quats, views, reach, boxes, cylinders, meta,
+                    cell_start, cell_items, box_trig, w_rot, w_used, w_geo, w_kind, w_dmin2,
+                    w_lo, w_hi, w_start,
+                )  # fmt: skip
+                for r in range(height):
+                    _render_row(
+                        n, r, world, positions, w_rot, bounds, dirs, t_limit, scale, near,
+                        max_range, w_start, w_items, w_geo, w_kind, w_dmin2, row, out,
+                    )  # fmt: skip
     return 0
 
 

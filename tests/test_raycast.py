@@ -27,14 +27,9 @@ ODD = Camera(width=9, height=7)
 def quat(roll_deg: float = 0.0, pitch_deg: float = 0.0, yaw_deg: float = 0.0) -> np.ndarray:
     """Hamilton (w, x, y, z) of yaw about z, then pitch about y, then roll about x (body ZYX)."""
     r, p, y = (math.radians(a) / 2.0 for a in (roll_deg, pitch_deg, yaw_deg))
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(r),
-        math.sin(r),
-        math.cos(p),
-        math.sin(p),
-        math.cos(y),
-        math.sin(y),
-    )
+    cr, sr = math.cos(r), math.sin(r)
+    cp, sp = math.cos(p), math.sin(p)
+    cy, sy = math.cos(y), math.sin(y)
     return np.array(
         [
             cr * cp * cy + sr * sp * sy,
@@ -42,7 +37,7 @@ def quat(roll_deg: float = 0.0, pitch_deg: float = 0.0, yaw_deg: float = 0.0) ->
             cr * sp * cy + sr * cp * sy,
             cr * cp * sy - sr * sp * cy,
         ]
-    )  # fmt: skip
+    )
 
 
 def random_scene(rng: np.random.Generator, n_boxes: int, n_cylinders: int) -> Scene:
@@ -486,9 +481,13 @@ def test_threaded_and_single_thread_paths_agree() -> None:
     positions, quats = random_poses(rng, scene, 5)
     batch = SceneBatch.of([scene])
     world = np.zeros(5, dtype=np.int64)
-    threaded = DepthRenderer(batch, SMALL, parallel_min_poses=1).render(world, positions, quats)
-    alone = DepthRenderer(batch, SMALL, parallel_min_poses=99).render(world, positions, quats)
-    np.testing.assert_array_equal(threaded, alone)
+    threaded = DepthRenderer(batch, SMALL, parallel_min_poses=1)
+    alone = DepthRenderer(batch, SMALL, parallel_min_poses=99)
+    for n in (1, 5):  # bands of rows of one frame, whole frames a thread
+        np.testing.assert_array_equal(
+            threaded.render(world[:n], positions[:n], quats[:n]),
+            alone.render(world[:n], positions[:n], quats[:n]),
+        )
 
 
 # ------------------------------------------------------------------ bench

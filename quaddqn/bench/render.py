@@ -155,8 +155,9 @@ def run(
     per call, as the env renders each drone), the same two on one thread, ``speedup_2threads``
     (``poses`` per call, 2 threads over 1; absent on fewer than 2), ``obstacle_cost_ratio`` and
     ``obstacle_cost_ratio_same_room`` (time per frame with 500 obstacles over 50, one thread),
-    ``reference_frames_per_s`` (the NumPy reference) and ``load_avg_1min`` (the machine's load
-    when done: figures from a busy machine are low, threaded ones very much so).
+    ``reference_frames_per_s`` (the NumPy reference), ``load_avg_1min`` (the machine's load
+    when done: figures from a busy machine are low, threaded ones very much so) and the OpenMP
+    wait settings the threads ran under.
     """
     if poses < 1 or not window_s > 0 or repeats < 1:
         raise QuaddqnError("bench render: --poses: must be >= 1")
@@ -198,4 +199,7 @@ def run(
         {"reference": (1, reference, n_reference)}, window_s, 1
     )["reference"]
     result["load_avg_1min"] = os.getloadavg()[0]
+    # How idle OpenMP workers wait decides what a short parallel call costs (see the README).
+    result["omp_wait_policy"] = os.environ.get("OMP_WAIT_POLICY", "")
+    result["gomp_spincount"] = os.environ.get("GOMP_SPINCOUNT", "")
     return result
