@@ -30,7 +30,6 @@ pybullet comes with the ``peers`` extra; without it the script says so and exits
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -43,6 +42,7 @@ import numpy as np
 
 from quaddqn import arena as arenas
 from quaddqn import dynamics
+from quaddqn.bench import report
 from quaddqn.bench.env import BatchedEnvSteps, SingleEnvSteps
 from quaddqn.env import ACTION_SETS, NavConfig
 from quaddqn.mesh import scene_mesh
@@ -231,10 +231,7 @@ def main() -> int:
     result["pybullet_collisions"] = bullet.collisions
     result["quaddqn_episodes"] = single.episodes
     result["load_avg_1min_after"] = os.getloadavg()[0]
-    for key, value in result.items():
-        print(f"{key}: {value:,.4g}" if isinstance(value, float) else f"{key}: {value}")
-    if args.json is not None:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    report(result, args.json)
     return 0
 
 

@@ -21,7 +21,6 @@ A peer that is not installed is reported as missing and skipped.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -32,6 +31,7 @@ import numba
 import numpy as np
 
 from quaddqn import arena
+from quaddqn.bench import report
 from quaddqn.bench.render import sample_poses
 from quaddqn.mesh import scene_mesh
 from quaddqn.raycast import Camera, DepthRenderer
@@ -187,10 +187,7 @@ def main() -> int:
     if missing:
         result["missing"] = missing
     result["load_avg_1min"] = os.getloadavg()[0]
-    for key, value in result.items():
-        print(f"{key}: {value:,.4g}" if isinstance(value, float) else f"{key}: {value}")
-    if args.json is not None:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    report(result, args.json)
     return 0
 
 

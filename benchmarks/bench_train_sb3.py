@@ -29,7 +29,6 @@ in alternating rounds (so that other load on a shared machine falls on both alik
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -39,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from quaddqn.bench import numba_threads
+from quaddqn.bench import numba_threads, report
 from quaddqn.bench.train import WARMUP_STEPS, Timed, measure, prepare
 from quaddqn.dqn import QNetwork
 from quaddqn.env import QuadNavEnv
@@ -163,10 +162,7 @@ def main() -> int:
     result["threads"] = numba_threads()
     result["torch_threads"] = torch.get_num_threads()
     result["load_avg_1min_after"] = os.getloadavg()[0]
-    for key, value in result.items():
-        print(f"{key}: {value:,.4g}" if isinstance(value, float) else f"{key}: {value}")
-    if args.json is not None:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    report(result, args.json)
     return 0
 
 

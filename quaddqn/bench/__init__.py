@@ -21,6 +21,15 @@ def numba_threads() -> int:
     return int(numba.get_num_threads())
 
 
+def report(result: dict, json_path: Path | None = None, echo=print) -> None:
+    """Print ``result`` a line a key (floats to 4 significant digits) and, if ``json_path`` is
+    given, write it there (:func:`write_json`)."""
+    for key, value in result.items():
+        echo(f"{key}: {value:,.4g}" if isinstance(value, float) else f"{key}: {value}")
+    if json_path is not None:
+        write_json(result, json_path)
+
+
 def write_json(result: dict, path: Path) -> None:
     """Write ``result`` to ``path`` atomically."""
     path = Path(path)
