@@ -15,7 +15,6 @@ import click
 from quaddqn.errors import QuaddqnError
 
 EXIT_USAGE = 2
-EXIT_NOT_BUILT = 3
 EXIT_INTERRUPTED = 130
 #: Epsilon a run started from a pretrained network (``--init``) explores from.
 INIT_EPS_START = 0.3
@@ -73,11 +72,6 @@ def _writable(path: Path, flag: str, folder: bool = False) -> Path:
     if not os.access(target, os.W_OK):
         raise QuaddqnError(f"{path}: {flag}: the folder {target} is not writable")
     return path
-
-
-def _not_built(what: str) -> None:
-    click.echo(f"quaddqn: {what} is not built yet", err=True)
-    sys.exit(EXIT_NOT_BUILT)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -400,13 +394,9 @@ def bench() -> None:
 
 
 def _bench_report(result: dict, json_path: Path | None) -> None:
-    from quaddqn.bench import write_json
+    from quaddqn.bench import report
 
-    for key, value in result.items():
-        shown = f"{value:,.1f}" if isinstance(value, float) else value
-        click.echo(f"{key}: {shown}")
-    if json_path is not None:
-        write_json(result, json_path)
+    report(result, json_path, echo=click.echo)
 
 
 _json_option = click.option(

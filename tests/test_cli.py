@@ -1,4 +1,4 @@
-"""The CLI contract: subcommand names, honest 'not built' answers, one-line errors."""
+"""The CLI contract: subcommand names, arena commands, one-line errors."""
 
 from __future__ import annotations
 
