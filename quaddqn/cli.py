@@ -135,10 +135,10 @@ def _device(name: str) -> str:
 )
 @click.option(
     "--config",
-    "config_file",
+    "config_files",
     type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="TOML file with [env], [dqn] and [run] tables.",
+    multiple=True,
+    help="TOML file with [env], [dqn] and [run] tables; repeat it to layer files (later keys win).",
 )
 @click.option(
     "--resume",
@@ -172,7 +172,7 @@ def train(
     steps,
     seed,
     run_dir,
-    config_file,
+    config_files,
     resume_dir,
     init_ckpt,
     device,
@@ -185,7 +185,8 @@ def train(
     from quaddqn import train as training
 
     if resume_dir is not None:
-        if any(v is not None for v in (arena, zone, config_file, init_ckpt, run_dir, num_envs)):
+        given = (arena, zone, init_ckpt, run_dir, num_envs)
+        if config_files or any(v is not None for v in given):
             raise QuaddqnError(
                 "--resume: continues with the run's own config; give only "
                 "--episodes/--steps to extend its budget"
@@ -197,9 +198,12 @@ def train(
     else:
         data = training.TrainConfig().to_dict()
         user: dict = {}
-        if config_file is not None:
-            user = training.load_config_file(config_file)
-            data = _deep_merge(data, user)
+        for config_file in config_files:
+            layer = training.load_config_file(config_file)
+            # Each file is checked on its own, so that an error names the file with the bad key.
+            training.TrainConfig.from_dict(_deep_merge(data, layer), source=config_file.name)
+            user = _deep_merge(user, layer)
+        data = _deep_merge(data, user)
         if init_ckpt is not None and "eps_start" not in user.get("dqn", {}):
             # A pretrained network explores from a lower epsilon: restarting at 1 throws away
             # what pretraining learned (measured on zone D after A,B: 90% vs 6% success in
@@ -216,7 +220,7 @@ def train(
             data["run"]["num_envs"] = num_envs
         data["run"]["device"] = _device(device)
         data["dqn"]["seed"] = seed
-        source = config_file.name if config_file is not None else "config"
+        source = " + ".join(f.name for f in config_files) or "config"
         config = training.TrainConfig.from_dict(data, source=source)
         if run_dir is None:
             zone_tag = (config.env.zone or "default").replace(",", "")

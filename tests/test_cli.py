@@ -54,3 +54,31 @@ def test_show_writes_a_png(tmp_path):
     )
     assert result.exit_code == 0, result.output
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_config_files_layer_in_order_and_errors_name_the_file(tmp_path):
+    import tomllib
+
+    base = tmp_path / "base.toml"
+    base.write_text("[env]\nmax_steps = 30\n[dqn]\nhidden = 32\nlearning_starts = 1000\n")
+    over = tmp_path / "over.toml"
+    over.write_text("[dqn]\nhidden = 16\nbf16 = false\n[run]\nnum_envs = 1\n")
+    run = tmp_path / "run"
+    args = ["train", "--arena", "wobbles", "--zone", "A", "--steps", "3", "--quiet"]
+    result = CliRunner().invoke(
+        main, [*args, "--config", str(base), "--config", str(over), "--run-dir", str(run)]
+    )
+    assert result.exit_code == 0, result.output
+    recorded = tomllib.loads((run / "config.toml").read_text())
+    assert recorded["dqn"]["hidden"] == 16  # the later file wins
+    assert recorded["dqn"]["learning_starts"] == 1000  # keys it does not set stay
+    assert recorded["env"]["max_steps"] == 30 and recorded["run"]["num_envs"] == 1
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[dqn]\nhiden = 8\n")
+    result = CliRunner().invoke(
+        main, [*args, "--config", str(base), "--config", str(bad), "--run-dir", str(run / "x")]
+    )
+    assert result.exit_code == 2
+    assert "bad.toml" in result.output and "hiden" in result.output
+    assert "base.toml" not in result.output
