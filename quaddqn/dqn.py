@@ -17,6 +17,7 @@ limit (truncation) bootstraps from the true final observation, which the replay 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -69,10 +70,13 @@ class QNetwork(nn.Module):
         self.value = nn.Linear(hidden, 1) if self.dueling else None
 
     def forward(self, depth: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
-        """Q-values ``(B, n_actions)`` of ``depth`` ``(B, k, H, W)`` uint8 (0-255, scaled by
-        1/255 here) and ``goal`` ``(B, goal_dim)`` float (``None`` when ``goal_dim`` is 0).
+        """Q-values ``(B, n_actions)`` of ``depth`` ``(B, k, H, W)`` and ``goal`` ``(B,
+        goal_dim)`` float (``None`` when ``goal_dim`` is 0). ``depth`` is uint8 (0-255, scaled
+        here by :func:`scale_depth`) or a floating tensor :func:`scale_depth` already made.
         """
-        features = self.trunk(depth.float() / 255.0)  # (B, 64 * h * w)
+        if not depth.is_floating_point():
+            depth = scale_depth(depth)
+        features = self.trunk(depth)  # (B, 64 * h * w)
         if self.goal_dim:
             if goal is None:
                 raise ValueError(f"this network takes a goal of size {self.goal_dim}")
@@ -82,6 +86,12 @@ class QNetwork(nn.Module):
         if self.value is None:
             return advantage
         return self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
+
+
+def scale_depth(depth: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """uint8 depth ``(B, k, H, W)`` as ``dtype`` in [0, 1]: ``depth / 255`` computed in float32,
+    then rounded to ``dtype`` (what autocast would give the first convolution)."""
+    return (depth.float() / 255.0).to(dtype)
 
 
 @torch.no_grad()
@@ -100,7 +110,8 @@ def double_dqn_targets(
     ``a* = argmax_a Q_online(s', a)`` (Double DQN, van Hasselt et al. 2016), or with ``double``
     false ``a* = argmax_a Q_target(s', a)`` (the plain DQN max, for ablations). ``reward`` ``(B,)``
     is the (n-step) return, ``gamma_n`` ``(B,)`` or scalar the discount ``gamma^n`` of the
-    bootstrap, ``terminated`` ``(B,)`` true only for real terminations.
+    bootstrap, ``terminated`` ``(B,)`` true only for real terminations. ``next_depth`` is uint8
+    or already scaled (:func:`scale_depth`), so that the two networks share one scaling.
     """
     q_target = target(next_depth, next_goal).float()  # (B, A)
     if double:
@@ -262,9 +273,21 @@ class DQNLearner:
             self.online.parameters(), lr=cfg.lr, eps=cfg.adam_eps, fused=True
         )
         self.updates = 0
+        # bf16: the networks run on bfloat16 copies of their float32 weights, cast once a
+        # change instead of by autocast at every forward pass (the same numbers).
+        self._online_bf16 = Bf16Copy(self.online) if cfg.bf16 else None
+        self._target_bf16 = Bf16Copy(self.target) if cfg.bf16 else None
+        self._compute_dtype = torch.bfloat16 if cfg.bf16 else torch.float32
 
     def _autocast(self) -> torch.autocast:
         return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16)
+
+    def _online_net(self) -> nn.Module:
+        """The network that computes the online Q-values (the bf16 copy when bf16 is on)."""
+        return self.online if self._online_bf16 is None else self._online_bf16.module()
+
+    def _target_net(self) -> nn.Module:
+        return self.target if self._target_bf16 is None else self._target_bf16.module()
 
     def _tensors(self, depth: np.ndarray, goal: np.ndarray | None):
         """Depth ``(B, k, H, W)`` uint8 and goal ``(B, goal_dim)`` as tensors on the device."""
@@ -281,7 +304,7 @@ class DQNLearner:
         """Q-values ``(N, n_actions)`` float32 of a batch of observations (``depth``, ``goal``)."""
         depth, goal = self._tensors(obs["depth"], obs.get("goal"))
         with self._autocast():
-            return self.online(depth, goal).float().cpu().numpy()
+            return self._online_net()(depth, goal).float().cpu().numpy()
 
     def act(
         self, obs: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator
@@ -314,24 +337,29 @@ class DQNLearner:
         reward = torch.as_tensor(batch["reward"], device=self.device).float()
         terminated = torch.as_tensor(batch["terminated"], device=self.device).float()
         gamma_n = torch.as_tensor(batch["discount"], device=self.device).float()
+        online = self._online_net()
         with self._autocast():
             y = double_dqn_targets(
-                self.online,
-                self.target,
+                online,
+                self._target_net(),
                 reward,
-                next_depth,
+                scale_depth(next_depth, self._compute_dtype),  # shared by both networks
                 next_goal,
                 terminated,
                 gamma_n,
                 cfg.double,
             )  # (B,)
-            q = self.online(depth, goal).float().gather(1, action[:, None]).squeeze(1)  # (B,)
+            q = online(depth, goal).float().gather(1, action[:, None]).squeeze(1)  # (B,)
         loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if self._online_bf16 is not None:
+            self._online_bf16.grads_to_master()
         if cfg.max_grad_norm > 0:
             nn.utils.clip_grad_norm_(self.online.parameters(), cfg.max_grad_norm)
         self.optimizer.step()
+        if self._online_bf16 is not None:
+            self._online_bf16.master_changed()  # Adam's in-place step goes unversioned
         self.updates += 1
         return {"td_loss": float(loss.detach()), "q_values": float(q.detach().mean())}
 
@@ -349,6 +377,8 @@ class DQNLearner:
                 t.copy_(o)
             else:
                 t.lerp_(o, tau)
+        if self._target_bf16 is not None:
+            self._target_bf16.master_changed()
 
     def state_dict(self) -> dict[str, Any]:
         """Networks, optimizer, config and update count, as tensors and plain types."""
@@ -368,6 +398,54 @@ class DQNLearner:
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates = int(state["updates"])
+        for shadow in (self._online_bf16, self._target_bf16):
+            if shadow is not None:
+                shadow.master_changed()
+
+
+class Bf16Copy:
+    """A bfloat16 copy of a float32 network that computes for it, as bf16 autocast would.
+
+    Autocast casts every weight to bfloat16 at every forward pass; this copy casts them once per
+    change of the float32 weights (the master, which the optimizer steps and checkpoints hold).
+    :meth:`module` refreshes the copy when the master changed: after :meth:`master_changed`, or
+    when any master tensor's version counter moved (``load_state_dict``, ``copy_``, in-place
+    ops; not ``.data`` writes, nor the fused optimizers, whose callers say so). Gradients of a
+    backward pass through the copy go to the master with :meth:`grads_to_master`, cast to
+    float32 as autocast's backward casts them.
+    """
+
+    def __init__(self, master: nn.Module) -> None:
+        self.master = master
+        self._copy = copy.deepcopy(master).to(torch.bfloat16)
+        self._versions: tuple[int, ...] | None = None  # of the master at the last refresh
+
+    def master_changed(self) -> None:
+        """Mark the master's weights as changed (refreshed at the next :meth:`module`)."""
+        self._versions = None
+
+    def module(self) -> nn.Module:
+        """The bfloat16 network, its weights those of the master rounded to bfloat16."""
+        versions = tuple(p._version for p in self.master.parameters())
+        if versions != self._versions:
+            with torch.no_grad():
+                for mine, master in zip(
+                    self._copy.parameters(), self.master.parameters(), strict=True
+                ):
+                    mine.copy_(master)
+            self._versions = versions
+        return self._copy
+
+    def grads_to_master(self) -> None:
+        """Move the copy's gradients to the master's ``.grad`` as float32; the copy keeps none."""
+        for mine, master in zip(self._copy.parameters(), self.master.parameters(), strict=True):
+            if mine.grad is None:
+                master.grad = None
+                continue
+            if master.grad is None:
+                master.grad = torch.empty_like(master)
+            master.grad.copy_(mine.grad)
+            mine.grad = None
 
 
 def synthetic_batch(

@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from quaddqn.checkpoint import load_checkpoint, save_checkpoint
-from quaddqn.dqn import DQNConfig, DQNLearner, QNetwork, double_dqn_targets, measure_update_ms
+from quaddqn.dqn import (
+    DQNConfig,
+    DQNLearner,
+    QNetwork,
+    double_dqn_targets,
+    measure_update_ms,
+    synthetic_batch,
+)
 from quaddqn.errors import QuaddqnError
 from quaddqn.memory import ReplayMemory
 from quaddqn.schedules import crossings, episode_max_steps, linear_epsilon
@@ -272,6 +282,50 @@ def test_state_round_trip_continues_identically(tmp_path):
         assert first.update(batch) == second.update(batch)
     for a, b in zip(first.online.parameters(), second.online.parameters(), strict=True):
         assert torch.equal(a, b)
+
+
+def _autocast_update(online, target, optimizer, batch, config) -> float:
+    """The update as plain bf16 autocast on the float32 networks (the reference)."""
+    t = {k: torch.as_tensor(v) for k, v in batch.items()}
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        best = online(t["next_depth"], t["next_goal"]).argmax(1, keepdim=True)
+        with torch.no_grad():
+            bootstrap = target(t["next_depth"], t["next_goal"]).float().gather(1, best)
+        y = t["reward"] + t["discount"] * (1 - t["terminated"]) * bootstrap.squeeze(1).detach()
+        q = online(t["depth"], t["goal"]).float().gather(1, t["action"][:, None]).squeeze(1)
+    loss = F.smooth_l1_loss(q, y)
+    optimizer.zero_grad()
+    loss.backward()
+    nn.utils.clip_grad_norm_(online.parameters(), config.max_grad_norm)
+    optimizer.step()
+    return float(loss.detach())
+
+
+def test_bf16_learner_computes_what_autocast_computes():
+    # The learner runs on bfloat16 copies of its weights; autocast on the float32 networks must
+    # give the same numbers: losses, weights after Adam steps, Q-values, after a target sync
+    # and after weights loaded from outside.
+    config = _small_config(bf16=True, channels_last=False)
+    learner = DQNLearner(5, config)
+    online, target = copy.deepcopy(learner.online), copy.deepcopy(learner.target)
+    optimizer = torch.optim.Adam(online.parameters(), lr=config.lr, eps=config.adam_eps, fused=True)
+    obs = _obs(4, seed=5)
+    for i in range(4):
+        batch = synthetic_batch(8, 5, DQNConfig(seed=i))
+        assert learner.update(batch)["td_loss"] == _autocast_update(
+            online, target, optimizer, batch, config
+        )
+        if i == 1:
+            learner.sync_target()
+            target.load_state_dict(online.state_dict())
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            expected = online(torch.as_tensor(obs["depth"]), torch.as_tensor(obs["goal"]))
+        assert np.array_equal(learner.q_values(obs), expected.float().numpy())
+    for a, b in zip(learner.online.parameters(), online.parameters(), strict=True):
+        assert torch.equal(a, b)
+    other = DQNLearner(5, _small_config(bf16=False, seed=9))
+    learner.online.load_state_dict(other.online.state_dict())
+    np.testing.assert_allclose(learner.q_values(obs), other.q_values(obs), rtol=0.05, atol=0.05)
 
 
 def test_same_seed_same_network_regardless_of_global_rng():
