@@ -1,17 +1,41 @@
 #!/usr/bin/env bash
-# The paper's Wobbles protocol (section VII.B): pretrain on zones A and B, then train on zone D
-# from that network; evaluate on 200 held-out episodes beside the reactive baseline.
+# The paper's Wobbles protocol (section VII.B): pretrain on zones A and B (a zone per episode),
+# then train on zone D from that network, 1,000 episodes in all; optionally the final phase, a
+# random zone per episode. Evaluates on 200 held-out episodes (evaluation seeds are never training
+# seeds) per zone, beside the reactive baseline. One training seed per call:
 #   SEED=0 OUT=runs/wobbles-seed0 experiments/wobbles.sh
+# Options (environment variables):
+#   PRE_EPISODES (600), D_EPISODES (400), FINAL_EPISODES (0: no random-zone phase)
+#   EXTRA: a TOML file layered over every phase's config (the ablations use it)
+#   EVAL_EPISODES (200), QUADDQN (the command, default quaddqn)
 set -euo pipefail
+HERE=$(cd "$(dirname "$0")" && pwd)
 SEED=${SEED:-0}
 OUT=${OUT:-runs/wobbles-seed$SEED}
 Q=${QUADDQN:-quaddqn}
 PRE=${PRE_EPISODES:-600}
 MAIN=${D_EPISODES:-400}
-$Q train --arena wobbles --zone A,B --episodes "$PRE" --seed "$SEED" --run-dir "$OUT/AB" --quiet
+FINAL=${FINAL_EPISODES:-0}
+N=${EVAL_EPISODES:-200}
+EXTRA_ARGS=()
+if [ -n "${EXTRA:-}" ]; then EXTRA_ARGS=(--config "$EXTRA"); fi
+mkdir -p "$OUT"
+$Q train --arena wobbles --zone A,B --episodes "$PRE" --seed "$SEED" --run-dir "$OUT/AB" \
+  --config "$HERE/configs/wobbles_AB.toml" "${EXTRA_ARGS[@]}" --quiet
 $Q train --arena wobbles --zone D --episodes "$MAIN" --seed "$SEED" --init "$OUT/AB/best.pt" \
-  --run-dir "$OUT/D" --quiet
-$Q eval "$OUT/D/best.pt" --zone D --episodes 200 --json "$OUT/eval_D.json"
-$Q eval "$OUT/D/best.pt" --zone all --episodes 200 --json "$OUT/eval_all.json"
-$Q eval --policy reactive --arena wobbles --zone D --episodes 200 --json "$OUT/reactive_D.json"
+  --run-dir "$OUT/D" --config "$HERE/configs/wobbles_D.toml" "${EXTRA_ARGS[@]}" --quiet
+$Q eval "$OUT/D/best.pt" --zone D --episodes "$N" --json "$OUT/eval_D.json"
+LAST="$OUT/D"
+if [ "$FINAL" -gt 0 ]; then
+  $Q train --arena wobbles --zone all --episodes "$FINAL" --seed "$SEED" --init "$OUT/D/best.pt" \
+    --run-dir "$OUT/all" --config "$HERE/configs/wobbles_all.toml" "${EXTRA_ARGS[@]}" --quiet
+  LAST="$OUT/all"
+  for zone in A B C D; do
+    $Q eval "$OUT/all/best.pt" --zone "$zone" --episodes "$N" --json "$OUT/eval_all_$zone.json"
+  done
+fi
+if [ ! -f "$OUT/../reactive_D.json" ]; then
+  $Q eval --policy reactive --arena wobbles --zone D --episodes "$N" --json "$OUT/../reactive_D.json"
+fi
 $Q plot "$OUT/D"
+[ "$LAST" = "$OUT/D" ] || $Q plot "$LAST"

@@ -1,0 +1,120 @@
+"""The results table of experiment folders: one row per training seed, then the mean and spread.
+
+Each folder is what ``experiments/wobbles.sh`` or ``experiments/blocks.sh`` wrote: one run folder
+per training phase (``AB``, ``D``, ``all`` / ``avoid``, ``goals``), each with its ``metrics.csv``,
+and ``eval_<name>.json`` files from ``quaddqn eval --json``::
+
+    .venv/bin/python experiments/summarise.py runs/wobbles-seed0 runs/wobbles-seed1 ... \\
+        [--eval eval_D] [--json FILE]
+
+Columns: success and collisions of each evaluation (held-out seeds), training episodes and env
+steps summed over the phases, and trainer time (the training loop's own clock, from the last
+``wall_s`` of each phase's ``metrics.csv``) summed over the phases.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import sys
+from pathlib import Path
+
+PHASES = ("avoid", "AB", "goals", "D", "all")
+
+
+def phase_totals(folder: Path) -> dict:
+    """Episodes, env steps and trainer seconds summed over the phases found in ``folder``."""
+    totals = {"phases": [], "episodes": 0, "env_steps": 0, "trainer_s": 0.0}
+    for phase in PHASES:
+        metrics = folder / phase / "metrics.csv"
+        if not metrics.exists():
+            continue
+        with metrics.open() as handle:
+            rows = list(csv.DictReader(handle))
+        if not rows:
+            continue
+        totals["phases"].append(phase)
+        totals["episodes"] += len(rows)
+        totals["env_steps"] += max(int(r["global_step"]) for r in rows)
+        totals["trainer_s"] += float(rows[-1]["wall_s"])
+    return totals
+
+
+def evaluations(folder: Path) -> dict[str, dict]:
+    """``{name: summary}`` of every ``eval_*.json`` in ``folder`` (name without ``eval_``)."""
+    out = {}
+    for path in sorted(folder.glob("eval_*.json")):
+        data = json.loads(path.read_text())
+        out[path.stem.removeprefix("eval_")] = {
+            "success": data["success_rate"],
+            "collision": data["collision_rate"],
+            "episodes": len(data.get("rows", [])),
+        }
+    return out
+
+
+def summarise(folders: list[Path]) -> dict:
+    """Per-folder rows and, per evaluation, the mean, min and max over folders."""
+    rows = [{"folder": str(f), **phase_totals(f), "evals": evaluations(f)} for f in folders]
+    names = sorted({name for r in rows for name in r["evals"]})
+    spread = {}
+    for name in names:
+        for key in ("success", "collision"):
+            values = [r["evals"][name][key] for r in rows if name in r["evals"]]
+            spread[f"{name}_{key}"] = {
+                "mean": statistics.fmean(values),
+                "min": min(values),
+                "max": max(values),
+                "n": len(values),
+            }
+    return {"rows": rows, "spread": spread, "evals": names}
+
+
+def markdown(summary: dict, names: list[str]) -> str:
+    """A markdown table: folder, success / collisions per evaluation, episodes, steps, time."""
+    head = ["run"] + [f"{n} success / collisions" for n in names]
+    head += ["episodes", "env steps", "trainer time"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in summary["rows"]:
+        cells = [Path(row["folder"]).name]
+        for name in names:
+            e = row["evals"].get(name)
+            cells.append(f"{100 * e['success']:.1f}% / {100 * e['collision']:.1f}%" if e else "-")
+        cells += [
+            str(row["episodes"]),
+            f"{row['env_steps']:,}",
+            f"{row['trainer_s'] / 60:.0f} min",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    cells = ["mean (min-max)"]
+    for name in names:
+        s, c = summary["spread"][f"{name}_success"], summary["spread"][f"{name}_collision"]
+        cells.append(
+            f"**{100 * s['mean']:.1f}%** ({100 * s['min']:.1f}-{100 * s['max']:.1f}) / "
+            f"{100 * c['mean']:.1f}%"
+        )
+    lines.append("| " + " | ".join(cells + ["", "", ""]) + " |")
+    return "\n".join(lines)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folders", nargs="+", type=Path)
+    parser.add_argument("--eval", action="append", default=None, help="evaluations to show")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    missing = [str(f) for f in args.folders if not f.is_dir()]
+    if missing:
+        print(f"summarise: no such folder: {', '.join(missing)}", file=sys.stderr)
+        return 2
+    summary = summarise(args.folders)
+    print(markdown(summary, args.eval or summary["evals"]))
+    if args.json is not None:
+        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
