@@ -1,0 +1,48 @@
+"""quaddqn.sb3: SB3's DQN gets quaddqn's network shape and settings."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+
+from quaddqn.dqn import DQNConfig, QNetwork  # noqa: E402
+from quaddqn.env import QuadNavEnv  # noqa: E402
+from quaddqn.sb3 import make_dqn, set_epsilon  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def vec_env():
+    return make_vec_env(QuadNavEnv, n_envs=4, seed=0, env_kwargs={"zone": "A"})
+
+
+def _count(module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def test_network_has_quaddqns_shape(vec_env):
+    model = make_dqn(vec_env, DQNConfig(hidden=64, buffer_size=100), seed=0)
+    ours = QNetwork(vec_env.action_space.n, goal_dim=3, hidden=64)
+    assert _count(model.q_net) == _count(ours)
+    assert _count(model.q_net_target) == _count(ours)
+
+
+@pytest.mark.parametrize(("train_freq", "vec_steps", "gradient_steps"), [(4, 1, 1), (2, 1, 2)])
+def test_updates_per_env_step_match(vec_env, train_freq, vec_steps, gradient_steps):
+    config = DQNConfig(train_freq=train_freq, hidden=32, buffer_size=100)
+    model = make_dqn(vec_env, config, seed=0)
+    assert model.train_freq.frequency == vec_steps
+    assert model.gradient_steps == gradient_steps
+    # updates per env step are the same: gradient_steps / (vec_steps * n_envs) = 1 / train_freq
+    assert gradient_steps / (vec_steps * vec_env.num_envs) == 1 / train_freq
+
+
+def test_epsilon_schedule_over_env_steps(vec_env):
+    model = make_dqn(vec_env, DQNConfig(hidden=32, buffer_size=100), seed=0)
+    set_epsilon(model, 0.3, 0.05, decay_steps=1_000, budget_steps=10_000)
+    # SB3's schedules take the progress remaining: 1 at the start, 0 at the end of the budget
+    assert model.exploration_schedule(1.0) == pytest.approx(0.3)
+    assert model.exploration_schedule(1.0 - 500 / 10_000) == pytest.approx(0.175)
+    assert model.exploration_schedule(0.5) == pytest.approx(0.05)
