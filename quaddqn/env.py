@@ -68,24 +68,16 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from quaddqn import arena as arenas
 from quaddqn import config as configs
-from quaddqn import control, dynamics, flight
+from quaddqn import control, dynamics, flight, stepping
 from quaddqn.collision import clearance
 from quaddqn.errors import QuaddqnError
 from quaddqn.raycast import Camera, DepthRenderer
 from quaddqn.scene import Scene, SceneBatch
-from quaddqn.tasks import (
-    END_NONE,
-    END_TIME_LIMIT,
-    TERMS,
-    RewardWeights,
-    Routes,
-    end_reasons,
-    reward_terms,
-    weigh,
-)
+from quaddqn.stepping import INFO_FLOATS, R_NON_FINITE, REASONS
+from quaddqn.tasks import TERMS, RewardWeights, Routes
 
 #: End reason of an episode whose physics state turned non-finite (NaN or inf).
-END_NON_FINITE = "non_finite"
+END_NON_FINITE = str(REASONS[R_NON_FINITE])
 
 
 @dataclass(frozen=True)
@@ -102,7 +94,7 @@ ACTION_SETS = {
     "paper_yaw5": ActionSet(control.MODE_YAW_RATE, (-10.0, -5.0, 0.0, 5.0, 10.0), "deg/s"),
     "roll3": ActionSet(control.MODE_ROLL, (-15.0, 0.0, 15.0), "deg"),
 }
-ENCODINGS = ("uint8", "uint8_inverse", "metres", "inverse")
+ENCODINGS = stepping.ENCODINGS
 DRONES = {"generic": "GENERIC", "crazyflie": "CRAZYFLIE"}
 
 
@@ -192,7 +184,9 @@ def _yaw(quats: np.ndarray) -> np.ndarray:
     return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def _encode(depth_m: np.ndarray, encoding: str, max_range_m: float) -> np.ndarray:
+def encode_reference(depth_m: np.ndarray, encoding: str, max_range_m: float) -> np.ndarray:
+    """Depth frames ``(..., H, W)`` float32 (m) encoded as ``encoding``: the NumPy reference
+    of :func:`quaddqn.stepping.encode_frames`."""
     if encoding == "uint8":
         # In place: fresh temporaries of N frames cost more than the arithmetic.
         x = depth_m / max_range_m
@@ -266,6 +260,16 @@ class NavSimulator:
         self.params = getattr(dynamics, DRONES[config.drone])
         self.controller = control.ControllerConfig()
         self.noise = control.NoiseConfig(enabled=config.controller_noise)
+        self.flight = flight.Flight(
+            n,
+            self.actions.mode,
+            self.params,
+            self.controller,
+            self.noise,
+            config.substeps,
+            1.0 / config.physics_hz,
+        )
+        self.weights = np.array([config.rewards.as_dict()[name] for name in TERMS])
         self.routes = Routes(n, max(len(z.checkpoints) for z in self.zones) + 1)
         self.world = np.arange(n, dtype=np.int64)
         self.state = np.zeros((n, dynamics.STATE_SIZE))
@@ -286,6 +290,13 @@ class NavSimulator:
         )
         self.episodes_started = 0
         self.rngs = [np.random.default_rng(i) for i in range(n)]
+        # What a step leaves behind (stepping.StepBuffers), the goal vectors of the drones'
+        # current states, and the depth frame buffer.
+        self.last = stepping.StepBuffers(n)
+        self.goal = np.zeros((n, 3), dtype=np.float32)
+        self._depth = np.zeros((n, *self.camera.image_shape), dtype=np.float32)
+        self._actions = np.zeros(n, dtype=np.int64)
+        self._reset_buffers = stepping.StepBuffers(n)
 
     # ------------------------------------------------------------ reset
     def reset_drone(self, i: int) -> None:
@@ -313,8 +324,9 @@ class NavSimulator:
         self.episode_return[i] = 0.0
         idx = np.array([i])
         self.min_clearance_m[i] = self._clearance(idx)[0]
-        frame = self._render(idx)
-        self.frames[i] = frame[0][None]
+        one = slice(i, i + 1)
+        self._render(one, fill=True)
+        self._goal_vectors(one)
 
     # ------------------------------------------------------------ step
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -323,126 +335,148 @@ class NavSimulator:
         Observations are left in :attr:`frames` (see :meth:`observation`); finished drones are
         *not* reset here.
         """
-        with _threads_for(self.n):
-            return self._step(actions)
+        reward, terminated, truncated = self.advance(actions)
+        return reward.copy(), terminated.copy(), truncated.copy(), self.info()
 
-    def _step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
-        actions = np.asarray(actions, dtype=np.int64).reshape(self.n)
-        if np.any(actions < 0) or np.any(actions >= len(self.action_values)):
-            raise QuaddqnError(f"action must be in 0..{len(self.action_values) - 1}, got {actions}")
-        idx = self.world
-        for i in np.flatnonzero(self.has_movers):
-            self.batch.advance(int(i), float(self.time_s[i]))
-        command = self.action_values[actions]
-        self.setpoints[:, 0] = self.config.forward_speed_m_s
-        self.setpoints[:, 1] = command
-        self.setpoints[:, 2] = self.altitude
-        before = self.state[:, 0:3].copy()
-        to_go_before = self.routes.to_go(before, idx)
-        contact = flight.fly(
+    def advance(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step` without building ``info`` (see :meth:`info` and :meth:`drone_info`):
+        reward, terminated and truncated (N,) each, in buffers the next step overwrites."""
+        with _threads_for(self.n):
+            return self._advance(actions)
+
+    def _advance(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a = self._actions
+        a[:] = np.asarray(actions).reshape(self.n)
+        last = self.last
+        ok = stepping.commands(
+            a,
+            self.action_values,
+            self.config.forward_speed_m_s,
+            self.altitude,
+            self.state,
+            self.setpoints,
+            last.before,
+        )
+        if not ok:
+            raise QuaddqnError(f"action must be in 0..{len(self.action_values) - 1}, got {a}")
+        self.batch.advance_worlds(self.world, self.time_s)
+        contact = self.flight(
             self.batch,
             self.world,
             self.state,
             self.ctrl,
             self.setpoints,
-            self.actions.mode,
-            self.params,
-            self.controller,
-            self.noise,
             self.rngs[0] if self.n == 1 else self.rngs,  # the same draws, without the batching
-            self.config.substeps,
-            1.0 / self.config.physics_hz,
         )
-        bad = None
-        if not np.all(np.isfinite(self.state)):
-            bad = ~np.all(np.isfinite(self.state), axis=1)
-            before, to_go_before = self._park(bad, before, to_go_before)
-        positions = self.state[:, 0:3]
-        self.time_s += self.config.control_period_s
-        self.steps += 1
-        self.path_m += np.linalg.norm(positions - before, axis=1)
-        self.min_clearance_m = np.minimum(self.min_clearance_m, self._clearance(idx))
-        collided = np.asarray(contact.hit, dtype=bool)
-        if bad is not None:
-            collided = collided | bad
-        checkpoints, reached_goal = self.routes.advance(positions, idx)
-        reached_goal &= ~collided
-        to_go = self.routes.to_go(positions, idx)
-        off_route = self.routes.off_route(positions, idx)
-        has_goal = self.routes.has_goal(idx)
-        terms = reward_terms(
-            to_go_before - to_go,
-            off_route,
-            np.abs(command) / self.max_command,
-            collided,
-            reached_goal,
-            checkpoints,
-            has_goal,
-        )
-        reward = weigh(terms, self.config.rewards)
-        reasons = end_reasons(
-            collided,
-            reached_goal,
-            off_route,
-            to_go,
-            self.routes.start_to_go,
-            has_goal,
+        last.bad[:] = False
+        if not np.isfinite(self.state).all():
+            last.bad[:] = ~np.all(np.isfinite(self.state), axis=1)
+            self._park(last.bad, last.before)
+        stepping.bookkeep(
+            self.state,
+            contact.hit,
+            self.max_command,
+            self.setpoints,
+            self.batch,
+            self.world,
+            self.params.radius_m,
+            self.routes,
+            self.weights,
             self.config.off_route_m,
             self.config.too_far_m,
+            self.config.control_period_s,
+            (
+                self.time_s,
+                self.steps,
+                self.limit,
+                self.path_m,
+                self.min_clearance_m,
+                self.episode_return,
+            ),
+            last,
         )
-        if bad is not None:
-            reasons[bad] = END_NON_FINITE
-        terminated = reasons != END_NONE
-        truncated = ~terminated & (self.steps >= self.limit)
-        reasons[truncated] = END_TIME_LIMIT
-        self.episode_return += reward
-        frame = self._render(idx)
-        self.frames[:, :-1] = self.frames[:, 1:]
-        self.frames[:, -1] = frame
-        info = self._info(reasons, terms, reached_goal, collided, contact)
-        return reward, terminated, truncated, info
+        last.floats[:, stepping.F_CONTACT_DEPTH] = contact.depth
+        stepping.angles(last, self.routes.count > 0, self.goal)
+        self._render(slice(None), fill=False)
+        return last.reward, last.terminated, last.truncated
 
-    def _park(
-        self, bad: np.ndarray, before: np.ndarray, to_go_before: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _park(self, bad: np.ndarray, before: np.ndarray) -> None:
         """Put drones ``bad`` (n,) bool, whose state is non-finite, at rest where they were
-        before the step (at their start if that is not finite either); returns the step's start
-        positions and route-to-go with theirs replaced, so they move 0 m and make no progress."""
+        before the step (at their start if that is not finite either), and make that their
+        step's start ``before`` (n, 3), so they move 0 m and make no progress."""
         known = np.all(np.isfinite(before), axis=1)[:, None]
-        before = np.where(bad[:, None], np.where(known, before, self.routes.origin), before)
+        before[:] = np.where(bad[:, None], np.where(known, before, self.routes.origin), before)
         yaw = np.nan_to_num(_yaw(self.state[bad, 6:10]), nan=0.0, posinf=0.0, neginf=0.0)
         self.state[bad] = dynamics.hover_state(int(bad.sum()), before[bad], yaw, self.params)
-        to_go_before = np.where(bad, self.routes.to_go(before, self.world), to_go_before)
-        return before, to_go_before
 
     def _clearance(self, idx: np.ndarray) -> np.ndarray:
         return clearance(self.batch, idx, self.state[idx, 0:3]) - self.params.radius_m
 
-    def _render(self, idx: np.ndarray) -> np.ndarray:
-        depth = self.renderer.render(idx, self.state[idx, 0:3], self.state[idx, 6:10])
-        return _encode(depth, self.config.encoding, self.config.max_range_m)
+    def _render(self, rows: slice, fill: bool) -> None:
+        """Render and encode the frames of drones ``rows`` into :attr:`frames`: the newest
+        slot of each stack (older frames shift down), or every slot with ``fill``."""
+        depth = self._depth[rows]
+        self.renderer.render(
+            self.world[rows], self.state[rows, 0:3], self.state[rows, 6:10], out=depth
+        )
+        stepping.encode_frames(
+            depth, self.frames[rows], self.config.encoding, self.config.max_range_m, fill
+        )
 
-    def _info(self, reasons, terms, reached_goal, collided, contact) -> dict[str, Any]:
-        roll, pitch, yaw = euler_angles(self.state[:, 6:10])
+    def _goal_vectors(self, rows: slice) -> None:
+        """Refresh the goal vectors of drones ``rows`` from their state (after a reset)."""
+        scratch = self._reset_buffers
+        stepping.angle_arguments(self.state, self.routes, scratch, rows)
+        stepping.angles(scratch, self.routes.count > 0, self.goal, rows)
+
+    def info(self) -> dict[str, Any]:
+        """The batched ``info`` of the last step: every key's (N,) or (N, 3) array."""
+        last, contact = self.last, self.flight.contact
+        f = last.floats
         info: dict[str, Any] = {
-            "is_success": reached_goal,
-            "collision": collided,
-            "end_reason": reasons,
-            "checkpoints_reached": self.routes.checkpoints_reached(self.world),
-            "path_length_m": self.path_m.copy(),
-            "straight_m": self.routes.straight_m.copy(),
-            "min_clearance_m": self.min_clearance_m.copy(),
-            "roll_deg": np.degrees(roll),
-            "pitch_deg": np.degrees(pitch),
-            "yaw_deg": np.degrees(yaw),
+            "is_success": last.reached.copy(),
+            "collision": last.collided.copy(),
+            "end_reason": REASONS[last.reason],
+            "checkpoints_reached": last.checkpoints.copy(),
+            "path_length_m": f[:, stepping.F_PATH].copy(),
+            "straight_m": f[:, stepping.F_STRAIGHT].copy(),
+            "min_clearance_m": f[:, stepping.F_CLEARANCE].copy(),
+            "roll_deg": f[:, stepping.F_ROLL].copy(),
+            "pitch_deg": f[:, stepping.F_PITCH].copy(),
+            "yaw_deg": f[:, stepping.F_YAW].copy(),
             "episode_step": self.steps.copy(),
             "zone": self.zone_labels[self.zone_of],
-            "contact_point": np.asarray(contact.point).copy(),
-            "contact_normal": np.asarray(contact.normal).copy(),
-            "contact_depth_m": np.asarray(contact.depth).copy(),
+            "contact_point": contact.point.copy(),
+            "contact_normal": contact.normal.copy(),
+            "contact_depth_m": f[:, stepping.F_CONTACT_DEPTH].copy(),
+        }
+        for j, name in enumerate(TERMS):
+            info[f"reward_{name}"] = f[:, stepping.F_TERMS + j].copy()
+        return info
+
+    def drone_info(self, i: int) -> dict[str, Any]:
+        """Drone ``i``'s entries of :meth:`info`, as Python scalars (and (3,) arrays)."""
+        last, contact = self.last, self.flight.contact
+        values = dict(zip(INFO_FLOATS, last.floats[i].tolist(), strict=True))
+        info: dict[str, Any] = {
+            "is_success": bool(last.reached[i]),
+            "collision": bool(last.collided[i]),
+            "end_reason": REASONS[last.reason[i]],
+            "checkpoints_reached": int(last.checkpoints[i]),
+            "path_length_m": values["path_length_m"],
+            "straight_m": values["straight_m"],
+            "min_clearance_m": values["min_clearance_m"],
+            "roll_deg": values["roll_deg"],
+            "pitch_deg": values["pitch_deg"],
+            "yaw_deg": values["yaw_deg"],
+            "episode_step": int(self.steps[i]),
+            "zone": self.zone_names[self.zone_of[i]],
+            "contact_point": contact.point[i].copy(),
+            "contact_normal": contact.normal[i].copy(),
+            "contact_depth_m": values["contact_depth_m"],
         }
         for name in TERMS:
-            info[f"reward_{name}"] = terms[name]
+            info[f"reward_{name}"] = values[f"reward_{name}"]
         return info
 
     # ------------------------------------------------------------ state
@@ -504,10 +538,12 @@ class NavSimulator:
         for g, rng_state in zip(self.rngs, state["rngs"], strict=True):
             set_numpy_rng_state(g, rng_state)
         self.episodes_started = int(state["episodes_started"])
+        self._goal_vectors(slice(None))
 
     # ------------------------------------------------------------ observation
     def goal_vectors(self, idx: np.ndarray) -> np.ndarray:
-        """(log(1 + distance m), cos bearing, sin bearing) of the next waypoint, body frame."""
+        """(log(1 + distance m), cos bearing, sin bearing) of the next waypoint, body frame,
+        from the state now (the NumPy reference of the vectors :meth:`observation` gives)."""
         state = self.state[idx]
         delta = self.routes.target(idx)[:, :2] - state[:, 0:2]
         distance = np.sqrt(np.add.reduce(delta * delta, axis=1))  # np.linalg.norm, less overhead
@@ -521,8 +557,9 @@ class NavSimulator:
 
     def observation(self, idx: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The observation of drones ``idx`` (all by default)."""
-        idx = self.world if idx is None else idx
-        return {"depth": self.frames.take(idx, axis=0), "goal": self.goal_vectors(idx)}
+        if idx is None:
+            return {"depth": self.frames.copy(), "goal": self.goal.copy()}
+        return {"depth": self.frames.take(idx, axis=0), "goal": self.goal.take(idx, axis=0)}
 
     def observation_space(self) -> spaces.Dict:
         """The single-drone observation space."""
@@ -590,15 +627,16 @@ class QuadNavEnv(gym.Env):
         return self._obs(), info
 
     def step(self, action):
-        reward, terminated, truncated, info = self.sim.step(np.array([int(action)]))
-        self._trajectory.append(self.sim.state[0, 0:3].copy())
-        self._last_action, self._last_reward = int(action), float(reward[0])
-        info = {k: _first(v) for k, v in info.items()}
-        return self._obs(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+        action = int(action)
+        sim = self.sim
+        reward, terminated, truncated = sim.advance((action,))
+        self._trajectory.append(sim.state[0, 0:3].copy())
+        self._last_action, self._last_reward = action, float(reward[0])
+        info = sim.drone_info(0)
+        return self._obs(), self._last_reward, bool(terminated[0]), bool(truncated[0]), info
 
     def _obs(self) -> dict[str, np.ndarray]:
-        obs = self.sim.observation()
-        return {k: v[0] for k, v in obs.items()}
+        return {"depth": self.sim.frames[0].copy(), "goal": self.sim.goal[0].copy()}
 
     def render(self):
         if self.render_mode is None:
@@ -633,18 +671,6 @@ class QuadNavEnv(gym.Env):
         if self._view is not None:
             self._view.close()
             self._view = None
-
-
-def _first(value: Any) -> Any:
-    """Drone 0's entry of a batched info value: a row copied, a NumPy scalar as a Python one."""
-    if isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype != object:
-        return value[:1].tolist()[0]  # the .item() of value[0], with less overhead
-    first = value[0]
-    if isinstance(first, np.ndarray) and first.ndim > 0:
-        return first.copy()
-    if isinstance(first, np.generic):
-        return first.item()
-    return first
 
 
 class NavVectorEnv(VectorEnv):

@@ -184,6 +184,12 @@ def _fly_kernel(
             travelled = 0.0
 
 
+def _check_states(state: np.ndarray, ctrl: np.ndarray, n: int) -> None:
+    for name, array, cols in (("state", state, STATE_SIZE), ("ctrl", ctrl, CTRL_STATE_SIZE)):
+        if array.shape != (n, cols) or array.dtype != np.float64 or not array.flags.c_contiguous:
+            raise ValueError(f"{name}: must be C-contiguous float64 of shape ({n}, {cols})")
+
+
 def _check(
     batch: SceneBatch,
     world: np.ndarray,
@@ -196,9 +202,7 @@ def _check(
     active: np.ndarray | None,
 ):
     n = len(state)
-    for name, array, cols in (("state", state, STATE_SIZE), ("ctrl", ctrl, CTRL_STATE_SIZE)):
-        if array.shape != (n, cols) or array.dtype != np.float64 or not array.flags.c_contiguous:
-            raise ValueError(f"{name}: must be C-contiguous float64 of shape ({n}, {cols})")
+    _check_states(state, ctrl, n)
     world = np.ascontiguousarray(world, dtype=np.int64).reshape(n)
     if n and (world.min() < 0 or world.max() >= batch.n_worlds):
         raise ValueError(f"world indices must be in [0, {batch.n_worlds})")
@@ -209,6 +213,86 @@ def _check(
         raise ValueError("n_substeps must be >= 1 and dt_s > 0")
     active = np.ones(n, dtype=bool) if active is None else np.asarray(active, dtype=bool)
     return world, setpoints, active.reshape(n)
+
+
+class Flight:
+    """:func:`fly` prepared for repeated calls over the same ``n`` drones: the kernels'
+    parameter arrays, the noise scales and the contact buffers are built once.
+
+    The :class:`~quaddqn.collision.Contact` a call returns is overwritten by the next call;
+    copy what must outlive it.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        mode: int,
+        params: QuadParams,
+        controller: ControllerConfig,
+        noise: NoiseConfig,
+        n_substeps: int,
+        dt_s: float,
+    ) -> None:
+        if mode not in (MODE_YAW_RATE, MODE_ROLL):
+            raise ValueError(f"mode: must be MODE_YAW_RATE or MODE_ROLL, got {mode}")
+        if n_substeps < 1 or not dt_s > 0:
+            raise ValueError("n_substeps must be >= 1 and dt_s > 0")
+        self.n, self.mode, self.noise = n, int(mode), noise
+        self.n_substeps, self.dt_s = int(n_substeps), float(dt_s)
+        self._params = params.as_array()
+        self._controller = controller.as_array()
+        self._scales = noise_scales(noise, n_substeps * dt_s)
+        self._all = np.ones(n, dtype=bool)
+        self._pn = np.zeros((n, 6))
+        self.contact = Contact.empty(n)
+
+    def __call__(
+        self,
+        batch: SceneBatch,
+        world: np.ndarray,
+        state: np.ndarray,
+        ctrl: np.ndarray,
+        setpoints: np.ndarray,
+        rng: np.random.Generator | Sequence[np.random.Generator],
+        active: np.ndarray | None = None,
+    ) -> Contact:
+        """Fly as :func:`fly` does; ``world`` (n,) int64 and ``setpoints`` (n, 3) float64 must
+        be C-contiguous, ``active`` (n,) bool (default all)."""
+        n = self.n
+        _check_states(state, ctrl, n)
+        per_call, per_substep = draw_noise(rng, self.noise, n, self.n_substeps)
+        out, pn = self.contact, self._pn
+        out.hit.fill(False)
+        out.depth.fill(0.0)
+        out.substep.fill(-1)
+        pn.fill(0.0)
+        _fly_kernel(
+            batch.bounds,
+            batch.boxes,
+            batch.n_boxes,
+            batch.cylinders,
+            batch.n_cylinders,
+            world,
+            state,
+            ctrl,
+            setpoints,
+            self.mode,
+            self._params,
+            self._controller,
+            self._scales,
+            per_call,
+            per_substep,
+            self.n_substeps,
+            self.dt_s,
+            self._all if active is None else active,
+            out.hit,
+            pn,
+            out.depth,
+            out.substep,
+        )
+        out.point[:] = pn[:, 0:3]
+        out.normal[:] = pn[:, 3:6]
+        return out
 
 
 def fly(
@@ -233,42 +317,14 @@ def fly(
     ``mode`` says (:mod:`quaddqn.control`) and held for the call; ``active`` (N,) bool (default
     all) leaves the others untouched. The noise of the call is drawn from ``rng`` first (see
     :func:`draw_noise`). Returns each drone's first :class:`~quaddqn.collision.Contact` of the
-    call; a drone with a contact keeps its state from that substep on.
+    call; a drone with a contact keeps its state from that substep on. A caller that flies the
+    same drones every step saves the preparation with :class:`Flight`.
     """
     world, setpoints, active = _check(
         batch, world, state, ctrl, setpoints, mode, n_substeps, dt_s, active
     )
-    n = len(state)
-    per_call, per_substep = draw_noise(rng, noise, n, n_substeps)
-    out = Contact.empty(n)
-    pn = np.zeros((n, 6))
-    _fly_kernel(
-        batch.bounds,
-        batch.boxes,
-        batch.n_boxes,
-        batch.cylinders,
-        batch.n_cylinders,
-        world,
-        state,
-        ctrl,
-        setpoints,
-        int(mode),
-        params.as_array(),
-        controller.as_array(),
-        noise_scales(noise, n_substeps * dt_s),
-        per_call,
-        per_substep,
-        int(n_substeps),
-        float(dt_s),
-        active,
-        out.hit,
-        pn,
-        out.depth,
-        out.substep,
-    )
-    out.point[:] = pn[:, 0:3]
-    out.normal[:] = pn[:, 3:6]
-    return out
+    flight = Flight(len(state), mode, params, controller, noise, n_substeps, dt_s)
+    return flight(batch, world, state, ctrl, setpoints, rng, active)
 
 
 def fly_reference(

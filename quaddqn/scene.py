@@ -20,9 +20,11 @@ Array layouts (float64, SI units, world frame x east, y north, z up):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 BOX_COLUMNS = ("cx", "cy", "cz", "hx", "hy", "hz", "yaw")
 CYLINDER_COLUMNS = ("cx", "cy", "radius", "z_bottom", "z_top")
@@ -110,6 +112,15 @@ class SceneBatch:
         self.cylinder_sweep = np.zeros((w, mc, 3))
         self.version = np.zeros(w, dtype=np.int64)
         self._scenes: list[Scene | None] = [None] * w
+        # Each world's layout at time 0 and its movers, for the jitted placement.
+        self._base_boxes = np.zeros((w, mb, 7))
+        self._base_cylinders = np.zeros((w, mc, 5))
+        self._movers = np.zeros((w, 1, 8))
+        self._movers[:, :, 6] = 1.0  # padding rows: any period but 0
+        self._n_movers = np.zeros(w, dtype=np.int64)
+        self._phase = np.zeros((w, 1))
+        self._box_offset = np.zeros((mb, 3))
+        self._cylinder_offset = np.zeros((mc, 3))
 
     @classmethod
     def of(cls, scenes: list[Scene], max_boxes: int = 0, max_cylinders: int = 0) -> SceneBatch:
@@ -144,18 +155,94 @@ class SceneBatch:
         self.box_sweep[world, :nb] = box_sweep
         self.cylinder_sweep[world, :nc] = cyl_sweep
         self.version[world] += 1
-        self._place(world, scene.at_time(0.0))
+        nm = len(scene.movers)
+        if nm > self._movers.shape[1]:
+            grown = np.zeros((self.n_worlds, nm, 8))
+            grown[:, :, 6] = 1.0
+            grown[:, : self._movers.shape[1]] = self._movers
+            self._movers, self._phase = grown, np.zeros((self.n_worlds, nm))
+        self._base_boxes[world, :nb] = scene.boxes
+        self._base_cylinders[world, :nc] = scene.cylinders
+        self._movers[world, :nm] = scene.movers
+        self._movers[world, nm:] = 0.0
+        self._movers[world, nm:, 6] = 1.0
+        self._n_movers[world] = nm
+        placed = scene.at_time(0.0)
+        self.boxes[world, :nb] = placed.boxes
+        self.cylinders[world, :nc] = placed.cylinders
 
     def advance(self, world: int, time_s: float) -> None:
         """Move ``world``'s movers to where they are at ``time_s`` (a no-op without movers)."""
-        scene = self.scene(world)
-        if len(scene.movers):
-            self._place(world, scene.at_time(time_s))
+        self.scene(world)
+        self.advance_worlds(np.array([world], dtype=np.int64), np.array([float(time_s)]))
 
-    def _place(self, world: int, scene: Scene) -> None:
-        nb, nc = len(scene.boxes), len(scene.cylinders)
-        self.boxes[world, :nb] = scene.boxes
-        self.cylinders[world, :nc] = scene.cylinders
+    def advance_worlds(self, worlds: np.ndarray, times_s: np.ndarray) -> None:
+        """Move the movers of ``worlds`` (k,) int64 to where they are at ``times_s`` (k,) s.
+
+        The same geometry as :meth:`Scene.at_time`, bit for bit: the phases are computed in
+        the kernel's exact arithmetic, their sines by NumPy (as ``at_time`` takes them).
+        """
+        phase = self._phase
+        _mover_phases(worlds, times_s, self._movers, self._n_movers, phase)
+        np.sin(phase, out=phase)
+        _place_movers(
+            worlds,
+            phase,
+            self._movers,
+            self._n_movers,
+            self._base_boxes,
+            self.n_boxes,
+            self._base_cylinders,
+            self.n_cylinders,
+            self._box_offset,
+            self._cylinder_offset,
+            self.boxes,
+            self.cylinders,
+        )
+
+
+@njit(cache=True)
+def _mover_phases(worlds, times_s, movers, n_movers, phase):
+    """``phase[w, m]`` = the sine's argument of mover ``m`` of each world in ``worlds`` at its
+    time, as :meth:`Scene.displacements` computes it."""
+    two_pi = 2.0 * np.pi
+    for j in range(worlds.shape[0]):
+        w = worlds[j]
+        for m in range(n_movers[w]):
+            phase[w, m] = two_pi * times_s[j] / movers[w, m, 6] + movers[w, m, 7]
+
+
+@njit(cache=True)
+def _place_movers(
+    worlds, sines, movers, n_movers, base_boxes, n_boxes, base_cyls, n_cyls, box_off, cyl_off,
+    boxes, cyls,
+):  # fmt: skip
+    """Every box and cylinder of ``worlds`` that has movers at its base position plus its
+    movers' displacements (``amplitude * sine * axis``), in :meth:`Scene.at_time`'s order."""
+    for j in range(worlds.shape[0]):
+        w = worlds[j]
+        if n_movers[w] == 0:
+            continue
+        nb, nc = n_boxes[w], n_cyls[w]
+        box_off[:nb] = 0.0
+        cyl_off[:nc] = 0.0
+        for m in range(n_movers[w]):
+            row = movers[w, m]
+            s = row[5] * sines[w, m]
+            target = box_off if int(row[0]) == KIND_BOX else cyl_off
+            k = int(row[1])
+            for a in range(3):
+                target[k, a] += s * row[2 + a]
+        for b in range(nb):
+            boxes[w, b] = base_boxes[w, b]
+            for a in range(3):
+                boxes[w, b, a] = base_boxes[w, b, a] + box_off[b, a]
+        for c in range(nc):
+            cyls[w, c] = base_cyls[w, c]
+            cyls[w, c, 0] = base_cyls[w, c, 0] + cyl_off[c, 0]
+            cyls[w, c, 1] = base_cyls[w, c, 1] + cyl_off[c, 1]
+            cyls[w, c, 3] = base_cyls[w, c, 3] + cyl_off[c, 2]
+            cyls[w, c, 4] = base_cyls[w, c, 4] + cyl_off[c, 2]
 
 
 def box_distance(box: np.ndarray, point: np.ndarray) -> float:
@@ -176,12 +263,49 @@ def cylinder_distance(cylinder: np.ndarray, point: np.ndarray) -> float:
     return float(np.hypot(radial, vertical))
 
 
+#: Obstacles whose fast distance is within this of the nearest one's (m) are measured again
+#: by the NumPy reference, so the result is the reference's bit for bit (the two differ by
+#: rounding, many orders of magnitude less).
+_NEAR_M = 1e-6
+
+
+@njit(cache=True)
+def _obstacle_distances(boxes, cylinders, px, py, pz, out):
+    """:func:`box_distance` then :func:`cylinder_distance` of every row, up to rounding."""
+    nb = boxes.shape[0]
+    for b in range(nb):
+        cx, cy, cz, hx, hy, hz, yaw = boxes[b]
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy, dz = px - cx, py - cy, pz - cz
+        ox = max(abs(c * dx + s * dy) - hx, 0.0)
+        oy = max(abs(-s * dx + c * dy) - hy, 0.0)
+        oz = max(abs(dz) - hz, 0.0)
+        out[b] = math.sqrt(ox * ox + oy * oy + oz * oz)
+    for j in range(cylinders.shape[0]):
+        cx, cy, radius, z0, z1 = cylinders[j]
+        radial = max(math.hypot(px - cx, py - cy) - radius, 0.0)
+        vertical = max(z0 - pz, pz - z1, 0.0)
+        out[nb + j] = math.hypot(radial, vertical)
+
+
 def distance_to_obstacles(scene: Scene, point: np.ndarray) -> float:
-    """Distance (m) from ``point`` to the nearest box or cylinder (not the bounds); inf if none."""
+    """Distance (m) from ``point`` to the nearest box or cylinder (not the bounds); inf if none.
+
+    The minimum of :func:`box_distance` and :func:`cylinder_distance` over the obstacles, bit
+    for bit: a kernel measures them all, the references those that could be the nearest.
+    """
     point = np.asarray(point, dtype=np.float64)
+    nb = len(scene.boxes)
+    n = nb + len(scene.cylinders)
+    if n == 0:
+        return np.inf
+    fast = np.empty(n)
+    px, py, pz = float(point[0]), float(point[1]), float(point[2])
+    _obstacle_distances(scene.boxes, scene.cylinders, px, py, pz, fast)
     best = np.inf
-    for box in scene.boxes:
-        best = min(best, box_distance(box, point))
-    for cylinder in scene.cylinders:
-        best = min(best, cylinder_distance(cylinder, point))
+    for j in np.flatnonzero(fast <= fast.min() + _NEAR_M).tolist():
+        if j < nb:
+            best = min(best, box_distance(scene.boxes[j], point))
+        else:
+            best = min(best, cylinder_distance(scene.cylinders[j - nb], point))
     return best

@@ -278,3 +278,70 @@ def test_broadphase_finds_the_same_contacts_as_scanning_every_substep():
     np.testing.assert_array_equal(fast.substep, slow.substep)
     np.testing.assert_allclose(fast.normal, slow.normal, atol=1e-6)
     np.testing.assert_allclose(s1, s2, rtol=1e-7, atol=1e-7)
+
+
+def test_batched_mover_placement_is_scene_at_time_bit_for_bit():
+    rng = np.random.default_rng(5)
+    boxes = np.column_stack(
+        [rng.uniform(2, 18, (4, 3)), rng.uniform(0.2, 1, (4, 3)), rng.uniform(-3, 3, 4)]
+    )
+    cyls = np.column_stack(
+        [rng.uniform(2, 18, (3, 2)), rng.uniform(0.2, 1, 3), np.zeros(3), np.full(3, 2.0)]
+    )
+    # Two movers on box 1 (their offsets add), one on cylinder 2, one on box 3.
+    movers = np.array(
+        [
+            [0, 1, 1.0, 0.0, 0.0, 2.0, 4.0, 0.3],
+            [0, 1, 0.0, 0.6, 0.8, 0.5, 1.3, -1.0],
+            [1, 2, 0.0, 0.0, 1.0, 0.7, 2.2, 2.0],
+            [0, 3, 0.0, 1.0, 0.0, 1.1, 3.1, 0.0],
+        ]
+    )
+    scenes = [
+        Scene(BOUNDS, boxes, cyls, movers),
+        Scene(BOUNDS, boxes[:2]),
+        Scene(BOUNDS, boxes, cyls, movers[2:]),
+    ]
+    batch = SceneBatch.of(scenes)
+    for t in (0.0, 0.2, 1.7, 33.3):
+        batch.advance_worlds(np.arange(3, dtype=np.int64), np.full(3, t))
+        for w, scene in enumerate(scenes):
+            expected = scene.at_time(t) if len(scene.movers) else scene.at_time(0.0)
+            np.testing.assert_array_equal(batch.boxes[w, : len(scene.boxes)], expected.boxes)
+            np.testing.assert_array_equal(
+                batch.cylinders[w, : len(scene.cylinders)], expected.cylinders
+            )
+
+
+def test_distance_to_obstacles_is_the_references_minimum_bit_for_bit():
+    from quaddqn.scene import distance_to_obstacles
+
+    rng = np.random.default_rng(2)
+    for point in rng.uniform([-2, -2, -1], [22, 12, 4], (300, 3)):
+        expected = min(
+            [box_distance(b, point) for b in BOXES]
+            + [cylinder_distance(c, point) for c in CYLINDERS]
+        )
+        assert distance_to_obstacles(SCENE, point) == expected
+    assert distance_to_obstacles(Scene(BOUNDS), np.zeros(3)) == np.inf
+
+
+def test_prepared_flight_reuses_its_buffers_and_flies_like_fly():
+    batch = SceneBatch.of([SCENE])
+    world = np.zeros(2, dtype=np.int64)
+    state = D.hover_state(2, np.array([[3.0, 5.0, 1.5], [10.0, 2.0, 1.0]]), np.zeros(2))
+    ctrl = C.reset_controller(2, np.zeros(2))
+    setpoints = np.array([[3.0, 0.4, 1.5], [2.0, -0.3, 1.0]])
+    args = (C.MODE_YAW_RATE, D.GENERIC, C.DEFAULT_CONTROLLER, C.NoiseConfig(), 100, 0.002)
+    prepared = F.Flight(2, *args)
+    s1, c1, s2, c2 = state.copy(), ctrl.copy(), state.copy(), ctrl.copy()
+    for step in range(6):
+        a = F.fly(
+            batch, world, s1, c1, setpoints, *args[:4], np.random.default_rng(step), *args[4:]
+        )
+        b = prepared(batch, world, s2, c2, setpoints, np.random.default_rng(step))
+        np.testing.assert_array_equal(s1, s2)
+        np.testing.assert_array_equal(c1, c2)
+        for field in ("hit", "point", "normal", "depth", "substep"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    assert b is prepared.contact

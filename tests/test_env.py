@@ -239,3 +239,48 @@ def test_stable_baselines3_dqn_trains_on_the_env():
     model.learn(total_timesteps=2000)
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(int(action))
+
+
+@pytest.mark.parametrize("encoding", ["uint8", "uint8_inverse", "metres", "inverse"])
+def test_encoding_kernel_matches_the_numpy_reference_bit_for_bit(encoding):
+    from quaddqn import stepping
+    from quaddqn.env import encode_reference
+
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(-1.0, 25.0, (2, 6, 7)).astype(np.float32)
+    depth[0, 0, :3] = [0.0, 1.0, 20.0]
+    dtype = np.uint8 if encoding.startswith("uint8") else np.float32
+    frames = np.zeros((2, 3, 6, 7), dtype=dtype)
+    stepping.encode_frames(depth, frames, encoding, 20.0, fill=True)
+    expected = encode_reference(depth, encoding, 20.0)
+    for k in range(3):
+        assert frames[:, k].tobytes() == expected.tobytes()
+    newer = depth[::-1].copy()
+    stepping.encode_frames(newer, frames, encoding, 20.0, fill=False)
+    assert frames[:, 2].tobytes() == encode_reference(newer, encoding, 20.0).tobytes()
+    assert frames[:, 1].tobytes() == expected.tobytes()
+
+
+def test_observation_goal_and_info_match_the_numpy_references():
+    from quaddqn.env import euler_angles
+
+    venv = NavVectorEnv(3, NavConfig(zone="D"))
+    obs, _ = venv.reset(seed=5)
+    sim = venv.sim
+    np.testing.assert_array_equal(obs["goal"], sim.goal_vectors(sim.world))
+    actions = np.random.default_rng(2).integers(0, 5, (30, 3))
+    for t in range(30):
+        reward, terminated, truncated, info = sim.step(actions[t])
+        np.testing.assert_array_equal(sim.observation()["goal"], sim.goal_vectors(sim.world))
+        roll, pitch, yaw = euler_angles(sim.state[:, 6:10])
+        for key, angle in (("roll_deg", roll), ("pitch_deg", pitch), ("yaw_deg", yaw)):
+            np.testing.assert_array_equal(info[key], np.degrees(angle))
+        one = sim.drone_info(1)
+        assert list(one) == list(info)
+        for key, value in one.items():
+            row = info[key][1]
+            assert type(value) is type(row.item() if isinstance(row, np.generic) else row), key
+            np.testing.assert_array_equal(value, info[key][1])
+        for i in np.flatnonzero(terminated | truncated):
+            sim.reset_drone(int(i))
+            np.testing.assert_array_equal(sim.observation()["goal"], sim.goal_vectors(sim.world))

@@ -115,3 +115,77 @@ def test_end_reasons(collided, goal, off, to_go, expected):
         too_far_m=10.0,
     )
     assert reasons[0] == expected
+
+
+def _random_routes(rng: np.random.Generator, n: int) -> Routes:
+    """Routes of 0 to 3 checkpoints (drone 0 avoid-only), waypoints a few metres apart."""
+    routes = Routes(n, 4)
+    for i in range(n):
+        start = np.array([0.0, 0.0, 1.0])
+        if i == 0:
+            routes.set(i, start, np.zeros((0, 4)), None, 1.0)
+            continue
+        c = int(rng.integers(0, 4))
+        points = np.cumsum(rng.uniform(1.0, 3.0, (c + 1, 3)) * [1, 1, 0], axis=0) + start
+        checkpoints = np.column_stack([points[:c], rng.uniform(0.5, 1.5, c)])
+        routes.set(i, start, checkpoints, points[c], float(rng.uniform(0.5, 1.5)))
+    return routes
+
+
+def test_bookkeeping_kernel_matches_the_numpy_task_functions_bit_for_bit():
+    from quaddqn import stepping
+    from quaddqn.scene import Scene, SceneBatch
+
+    rng = np.random.default_rng(4)
+    n, weights = 64, np.array(list(RewardWeights(step=0.3).as_dict().values()))
+    batch = SceneBatch.of(
+        [Scene(np.array([[-5.0, -5, 0], [15, 15, 4]]), np.array([[4.0, 4, 1, 0.5, 0.5, 1, 0.3]]))]
+        * n
+    )
+    world = np.arange(n, dtype=np.int64)
+    fast_routes, slow_routes = _random_routes(rng, n), _random_routes(np.random.default_rng(4), n)
+    out = stepping.StepBuffers(n)
+    counters = (
+        np.zeros(n),
+        np.zeros(n, np.int64),
+        np.full(n, 5),
+        np.zeros(n),
+        np.full(n, np.inf),
+        np.zeros(n),
+    )
+    state = np.zeros((n, 17))
+    state[:, 6] = 1.0
+    positions = np.zeros((n, 3)) + [0.0, 0.0, 1.0]
+    path_m, clearance_m, seen = np.zeros(n), np.full(n, np.inf), set()
+    for step in range(8):
+        before = positions.copy()
+        positions = before + rng.normal(0.0, 1.5, (n, 3)) * [1, 1, 0.1]
+        state[:, 0:3] = positions
+        hit = rng.random(n) < 0.1
+        setpoints = np.column_stack([np.ones(n), rng.choice([-0.7, 0.0, 0.35], n), np.ones(n)])
+        out.before[:] = before
+        out.bad[:] = False
+        stepping.bookkeep(
+            state, hit, 0.7, setpoints, batch, world, 0.2, fast_routes, weights, 3.0, 1.0, 0.2,
+            counters, out,
+        )  # fmt: skip
+        ref = stepping.bookkeep_reference(
+            positions, before, hit, np.abs(setpoints[:, 1]) / 0.7,
+            stepping.clearance_reference(batch, world, positions, 0.2), slow_routes, weights,
+            3.0, 1.0, counters[1], counters[2],
+        )  # fmt: skip
+        np.testing.assert_array_equal(out.reward, ref["reward"])
+        terms = out.floats[:, stepping.F_TERMS :]
+        assert terms.tobytes() == ref["terms"].tobytes()  # signed zeros too
+        np.testing.assert_array_equal(stepping.REASONS[out.reason], ref["reasons"])
+        for key in ("terminated", "truncated", "reached", "checkpoints"):
+            np.testing.assert_array_equal(getattr(out, key), ref[key])
+        np.testing.assert_array_equal(fast_routes.next, slow_routes.next)
+        path_m += ref["path_step_m"]
+        clearance_m = np.minimum(clearance_m, ref["clearance_m"])
+        np.testing.assert_array_equal(counters[3], path_m)
+        np.testing.assert_array_equal(counters[4], clearance_m)
+        np.testing.assert_array_equal(counters[1], step + 1)
+        seen |= set(ref["reasons"])
+    assert seen == {"", "collision", "goal", "off_route", "too_far", "time_limit"}
+    assert (fast_routes.next > 0).any()
