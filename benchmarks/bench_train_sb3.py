@@ -4,20 +4,21 @@ Both learn on the same env (``QuadNavEnv``, Wobbles zone A by default), in one p
 same threads, with the same network and settings:
 
 - quaddqn: :func:`quaddqn.bench.train.prepare` and :func:`~quaddqn.bench.train.measure`, the
-  default ``TrainConfig`` (4 drones in one ``NavVectorEnv``, bf16 autocast, channels-last);
+  default ``TrainConfig`` (4 drones in one ``NavVectorEnv``, bf16, channels-last);
 - SB3: ``DQN("MultiInputPolicy")`` on ``make_vec_env(QuadNavEnv, n_envs=4)`` (a
   ``DummyVecEnv`` of 4 envs stepped in a Python loop, SB3's usual way), with quaddqn's
   ``QNetwork`` as its network: the features extractor is the QNetwork's convolutional trunk on
   depth / 255 with the goal vector fused, then its 512-unit dense layer; SB3's own head
   (``net_arch=[]``) is the one linear layer to the Q-values, so the two networks are the same
   shape (checked: equal parameter counts). Same batch (32), memory (100,000), learning starts
-  (5,000 env steps), one gradient step per 4 env steps (SB3 ``train_freq=1`` vec step of 4
+  (2,000 env steps), one gradient step per 4 env steps (SB3 ``train_freq=1`` vec step of 4
   envs), target copy every 2,000 env steps, Huber loss, Adam (lr 1e-4, eps 1.5e-4), gradient
   clipping at 10, gamma 0.99.
 
 What differs, by design of each library: SB3's target is plain DQN (``max_a Q_target``: two
 forward passes a step) where quaddqn's is Double DQN (a third, ``argmax_a Q_online(s')``); SB3
-runs in float32 with NCHW tensors, quaddqn with bf16 autocast and channels-last (``--fp32``
+runs in float32 with NCHW tensors, quaddqn in bf16 (autocast's numbers; the weights cast to
+bf16 once a change, not at every forward pass) and channels-last (``--fp32``
 adds a quaddqn run with both off); SB3 stores every observation twice (obs and next obs),
 quaddqn's memory each frame once; SB3 explores with one coin for all envs, quaddqn one per
 drone. Both collect untimed to learning starts, take 400 more env steps untimed, then are timed

@@ -153,7 +153,7 @@ class DQNConfig:
     frame_stack: int = 1
     hidden: int = 512
     seed: int = 0
-    bf16: bool = True  # bfloat16 autocast (faster on CPUs with AMX or AVX512-BF16)
+    bf16: bool = True  # bfloat16 compute, as autocast (faster on CPUs with AMX or AVX512-BF16)
     channels_last: bool = True  # NHWC layout for the convolutions (faster with oneDNN)
 
     def __post_init__(self) -> None:
