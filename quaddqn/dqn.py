@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -55,6 +56,7 @@ class QNetwork(nn.Module):
     ) -> None:
         super().__init__()
         self.n_actions = int(n_actions)
+        self.in_frames = int(in_frames)
         self.goal_dim = int(goal_dim)
         self.dueling = bool(dueling)
         layers: list[nn.Module] = []
@@ -70,13 +72,17 @@ class QNetwork(nn.Module):
         self.value = nn.Linear(hidden, 1) if self.dueling else None
 
     def forward(self, depth: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
-        """Q-values ``(B, n_actions)`` of ``depth`` ``(B, k, H, W)`` and ``goal`` ``(B,
-        goal_dim)`` float (``None`` when ``goal_dim`` is 0). ``depth`` is uint8 (0-255, scaled
-        here by :func:`scale_depth`) or a floating tensor :func:`scale_depth` already made.
+        """Q-values ``(B, n_actions)`` of ``depth`` and ``goal`` ``(B, goal_dim)`` float
+        (``None`` when ``goal_dim`` is 0).
+
+        ``depth`` is the frames ``(B, k, H, W)`` or their :func:`space_to_depth` ``(B, 16 k,
+        H // 4, W // 4)`` (the same Q-values; the first convolution then runs as a 2x2 stride-1
+        convolution, which oneDNN computes faster), as uint8 (0-255, scaled here by
+        :func:`scale_depth`) or as a floating tensor :func:`scale_depth` already made.
         """
         if not depth.is_floating_point():
             depth = scale_depth(depth)
-        features = self.trunk(depth)  # (B, 64 * h * w)
+        features = self._features(depth)  # (B, 64 * h * w)
         if self.goal_dim:
             if goal is None:
                 raise ValueError(f"this network takes a goal of size {self.goal_dim}")
@@ -86,6 +92,51 @@ class QNetwork(nn.Module):
         if self.value is None:
             return advantage
         return self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
+
+    def _features(self, depth: torch.Tensor) -> torch.Tensor:
+        """The trunk's output ``(B, 64 * h * w)`` of scaled frames or their space-to-depth."""
+        if depth.shape[1] == self.in_frames:
+            return self.trunk(depth)
+        first = self.trunk[0]
+        x = F.conv2d(depth, space_to_depth_weight(first.weight), first.bias)  # (B, 32, h, w)
+        for layer in itertools.islice(self.trunk, 1, None):
+            x = layer(x)
+        return x
+
+
+#: Block of :func:`space_to_depth`: the stride of the first convolution.
+BLOCK = CONV_LAYERS[0][2]
+
+
+def space_to_depth(depth: torch.Tensor) -> torch.Tensor:
+    """Frames ``(B, k, H, W)`` as ``(B, 16 k, H // 4, W // 4)``, channels-last in memory.
+
+    Channel ``16 c + 4 dy + dx`` of cell ``(i, j)`` is pixel ``(4 i + dy, 4 j + dx)`` of frame
+    ``c``. Rows and columns past the last whole 4x4 block are dropped: the first convolution
+    (8x8, stride 4) never reads them. Any dtype; uint8 is rearranged 4 pixels at a time.
+    """
+    batch, _, height, width = depth.shape
+    h, w = height // BLOCK, width // BLOCK
+    depth = depth[:, :, : h * BLOCK, : w * BLOCK]
+    if depth.dtype == torch.uint8 and depth.is_contiguous() and depth.storage_offset() % 4 == 0:
+        # A row of a block is one int32: the copy moves 4x fewer (and aligned) elements.
+        rows = depth.view(torch.int32).unflatten(2, (h, BLOCK))  # (B, k, h, dy, w)
+        blocks = rows.permute(0, 2, 4, 1, 3).contiguous().view(torch.uint8)  # (B, h, w, k, 16)
+    else:
+        blocks = depth.unflatten(2, (h, BLOCK)).unflatten(4, (w, BLOCK))  # (B, k, h, dy, w, dx)
+        blocks = blocks.permute(0, 2, 4, 1, 3, 5).contiguous()  # (B, h, w, k, dy, dx)
+    return blocks.reshape(batch, h, w, -1).permute(0, 3, 1, 2)  # (B, 16 k, h, w)
+
+
+def space_to_depth_weight(weight: torch.Tensor) -> torch.Tensor:
+    """The first convolution's weight ``(O, k, 8, 8)`` as ``(O, 16 k, 2, 2)``: the 2x2 stride-1
+    convolution of :func:`space_to_depth`'s output that equals the 8x8 stride-4 one of the
+    frames (tap ``(ky, kx)`` of channel ``16 c + 4 dy + dx`` is tap ``(4 ky + dy, 4 kx + dx)``
+    of frame ``c``)."""
+    out, frames, kh, kw = weight.shape
+    taps = weight.unflatten(2, (kh // BLOCK, BLOCK)).unflatten(4, (kw // BLOCK, BLOCK))
+    taps = taps.permute(0, 1, 3, 5, 2, 4)  # (O, k, dy, dx, ky, kx)
+    return taps.reshape(out, frames * BLOCK * BLOCK, kh // BLOCK, kw // BLOCK)
 
 
 def scale_depth(depth: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -154,7 +205,7 @@ class DQNConfig:
     hidden: int = 512
     seed: int = 0
     bf16: bool = True  # bfloat16 compute, as autocast (faster on CPUs with AMX or AVX512-BF16)
-    channels_last: bool = True  # NHWC layout for the convolutions (faster with oneDNN)
+    channels_last: bool = True  # NHWC convolutions, the first on the space-to-depth frames
 
     def __post_init__(self) -> None:
         self.validate()
@@ -290,10 +341,13 @@ class DQNLearner:
         return self.target if self._target_bf16 is None else self._target_bf16.module()
 
     def _tensors(self, depth: np.ndarray, goal: np.ndarray | None):
-        """Depth ``(B, k, H, W)`` uint8 and goal ``(B, goal_dim)`` as tensors on the device."""
-        depth_t = torch.as_tensor(depth, device=self.device).contiguous(
-            memory_format=self.memory_format
-        )
+        """Depth ``(B, k, H, W)`` uint8 and goal ``(B, goal_dim)`` as tensors on the device;
+        with channels-last, the depth as its :func:`space_to_depth` (cheap on uint8)."""
+        depth_t = torch.as_tensor(depth, device=self.device)
+        if self.config.channels_last:
+            depth_t = space_to_depth(depth_t)  # (B, 16 k, H // 4, W // 4)
+        else:
+            depth_t = depth_t.contiguous()
         if not self.goal_dim:
             return depth_t, None
         goal_t = torch.as_tensor(np.asarray(goal, dtype=np.float32), device=self.device)

@@ -17,6 +17,8 @@ from quaddqn.dqn import (
     QNetwork,
     double_dqn_targets,
     measure_update_ms,
+    scale_depth,
+    space_to_depth,
     synthetic_batch,
 )
 from quaddqn.errors import QuaddqnError
@@ -137,6 +139,65 @@ def test_input_is_scaled_from_uint8():
     white = torch.full((1, 1, 84, 84), 255, dtype=torch.uint8)
     by_hand = net.head(net.hidden(net.trunk(torch.ones(1, 1, 84, 84))))
     assert torch.allclose(net(white), by_hand, atol=1e-6)
+
+
+def _space_to_depth_reference(frames: np.ndarray) -> np.ndarray:
+    """(B, k, H, W) -> (B, 16 k, H // 4, W // 4) by loops over the 4x4 block offsets."""
+    b, k, h, w = frames.shape
+    h, w = h // 4, w // 4
+    out = np.empty((b, 16 * k, h, w), frames.dtype)
+    for c in range(k):
+        for dy in range(4):
+            for dx in range(4):
+                out[:, 16 * c + 4 * dy + dx] = frames[:, c, dy : 4 * h : 4, dx : 4 * w : 4]
+    return out
+
+
+@pytest.mark.parametrize(
+    "dtype, shape",
+    [(torch.uint8, (2, 1, 84, 84)), (torch.uint8, (2, 3, 86, 90)), (torch.float32, (2, 2, 84, 88))],
+)
+def test_space_to_depth_moves_each_block_into_channels(dtype, shape):
+    frames = torch.randint(0, 256, shape, dtype=torch.uint8).to(dtype)
+    expected = _space_to_depth_reference(frames.numpy())
+    for given in (frames, frames.transpose(2, 3).contiguous().transpose(2, 3)):  # any strides
+        out = space_to_depth(given)
+        assert out.dtype == dtype and out.is_contiguous(memory_format=torch.channels_last)
+        assert np.array_equal(out.numpy(), expected)
+
+
+def _loss_and_grads(net: nn.Module, depth: torch.Tensor, goal: torch.Tensor):
+    net.zero_grad()
+    q = net(depth, goal)
+    (q * torch.arange(1.0, 6.0, dtype=q.dtype)).sum().backward()
+    return q.detach().float(), [p.grad.float() for p in net.parameters()]
+
+
+@pytest.mark.parametrize("frames, image_hw", [(1, (84, 84)), (3, (86, 90))])
+@pytest.mark.parametrize("dtype, tolerance", [(torch.float32, 1e-5), (torch.bfloat16, 1e-2)])
+def test_space_to_depth_path_is_the_plain_convolution(frames, image_hw, dtype, tolerance):
+    # The same network on the frames (nn.Conv2d, 8x8 stride 4) and on their space-to-depth
+    # (its weight as a 2x2 stride-1 convolution): the same Q-values and weight gradients, to
+    # the rounding of the dtype (relative to the size of each tensor).
+    torch.manual_seed(0)
+    net = QNetwork(5, frames, image_hw, goal_dim=3, hidden=64).to(dtype)
+    assert net.trunk[0].weight.shape == (32, frames, 8, 8)
+    depth = torch.randint(0, 256, (4, frames, *image_hw), dtype=torch.uint8)
+    goal = torch.randn(4, 3, dtype=dtype)
+    scaled = (depth.float() / 255.0).to(dtype)
+    plain_q, plain_grads = _loss_and_grads(net, scaled, goal)
+    s2d_q, s2d_grads = _loss_and_grads(net, space_to_depth(scaled), goal)
+    for plain, s2d in zip([plain_q, *plain_grads], [s2d_q, *s2d_grads], strict=True):
+        assert (s2d - plain).abs().max() <= tolerance * plain.abs().max()
+    assert torch.equal(scale_depth(space_to_depth(depth), dtype), space_to_depth(scaled))
+
+
+def test_learner_with_space_to_depth_gives_the_networks_q_values():
+    obs = _obs(6, seed=2)
+    plain = DQNLearner(5, _small_config(bf16=False, channels_last=False))
+    s2d = DQNLearner(5, _small_config(bf16=False, channels_last=True))
+    expected = plain.online(torch.as_tensor(obs["depth"]), torch.as_tensor(obs["goal"]))
+    np.testing.assert_allclose(s2d.q_values(obs), expected.detach().numpy(), atol=1e-5)
 
 
 def test_config_round_trip_and_refusals():
@@ -287,6 +348,8 @@ def test_state_round_trip_continues_identically(tmp_path):
 def _autocast_update(online, target, optimizer, batch, config) -> float:
     """The update as plain bf16 autocast on the float32 networks (the reference)."""
     t = {k: torch.as_tensor(v) for k, v in batch.items()}
+    if config.channels_last:
+        t["depth"], t["next_depth"] = space_to_depth(t["depth"]), space_to_depth(t["next_depth"])
     with torch.autocast("cpu", dtype=torch.bfloat16):
         best = online(t["next_depth"], t["next_goal"]).argmax(1, keepdim=True)
         with torch.no_grad():
@@ -301,11 +364,13 @@ def _autocast_update(online, target, optimizer, batch, config) -> float:
     return float(loss.detach())
 
 
-def test_bf16_learner_computes_what_autocast_computes():
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_bf16_learner_computes_what_autocast_computes(channels_last):
     # The learner runs on bfloat16 copies of its weights; autocast on the float32 networks must
     # give the same numbers: losses, weights after Adam steps, Q-values, after a target sync
-    # and after weights loaded from outside.
-    config = _small_config(bf16=True, channels_last=False)
+    # and after weights loaded from outside. Channels-last, the learner feeds the networks the
+    # space-to-depth frames, and so does the reference.
+    config = _small_config(bf16=True, channels_last=channels_last)
     learner = DQNLearner(5, config)
     online, target = copy.deepcopy(learner.online), copy.deepcopy(learner.target)
     optimizer = torch.optim.Adam(online.parameters(), lr=config.lr, eps=config.adam_eps, fused=True)
@@ -319,7 +384,9 @@ def test_bf16_learner_computes_what_autocast_computes():
             learner.sync_target()
             target.load_state_dict(online.state_dict())
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
-            expected = online(torch.as_tensor(obs["depth"]), torch.as_tensor(obs["goal"]))
+            depth = torch.as_tensor(obs["depth"])
+            depth = space_to_depth(depth) if channels_last else depth
+            expected = online(depth, torch.as_tensor(obs["goal"]))
         assert np.array_equal(learner.q_values(obs), expected.float().numpy())
     for a, b in zip(learner.online.parameters(), online.parameters(), strict=True):
         assert torch.equal(a, b)
