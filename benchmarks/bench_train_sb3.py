@@ -18,11 +18,13 @@ same threads, with the same network and settings:
 What differs, by design of each library: SB3's target is plain DQN (``max_a Q_target``: two
 forward passes a step) where quaddqn's is Double DQN (a third, ``argmax_a Q_online(s')``); SB3
 runs in float32 with NCHW tensors, quaddqn in bf16 (autocast's numbers; the weights cast to
-bf16 once a change, not at every forward pass) and channels-last (``--fp32``
-adds a quaddqn run with both off); SB3 stores every observation twice (obs and next obs),
-quaddqn's memory each frame once; SB3 explores with one coin for all envs, quaddqn one per
-drone. Both collect untimed to learning starts, take 400 more env steps untimed, then are timed
-in alternating rounds (so that other load on a shared machine falls on both alike)::
+bf16 once a change, not at every forward pass) and channels-last, its first convolution
+(8x8, stride 4) run as the equal 2x2 stride-1 one on the frames' 4x4 space-to-depth
+(``--fp32`` adds a quaddqn run with both off, and the plain convolution); SB3 stores every
+observation twice (obs and next obs), quaddqn's memory each frame once; SB3 explores with one
+coin for all envs, quaddqn one per drone. Both collect untimed to learning starts, take 400
+more env steps untimed, then are timed in alternating rounds (so that other load on a shared
+machine falls on both alike)::
 
     .venv/bin/python benchmarks/bench_train_sb3.py [--steps 2000] [--rounds 3] [--json FILE]
 """
