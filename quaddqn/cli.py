@@ -273,6 +273,23 @@ def _policy_from(
     return config, act, labels
 
 
+def epsilon_greedy(act, n_actions: int, epsilon: float, seed: int):
+    """``act`` with each drone's action replaced, with probability ``epsilon``, by a uniform
+    random one; the draws come from a generator seeded by ``seed`` (two draws per drone a call,
+    whatever ``act`` chose), so an evaluation with the same flags repeats exactly."""
+    import numpy as np
+
+    rng = np.random.default_rng([seed, 0x5EED])
+
+    def noisy(obs):
+        actions = np.asarray(act(obs), dtype=np.int64)
+        explore = rng.random(len(actions)) < epsilon
+        random_actions = rng.integers(0, n_actions, size=len(actions))
+        return np.where(explore, random_actions, actions)
+
+    return noisy
+
+
 _policy_option = click.option(
     "--policy",
     type=click.Choice(["random", "straight", "reactive"]),
@@ -309,7 +326,16 @@ _policy_option = click.option(
     help="Save every episode here for `quaddqn replay`.",
 )
 @click.option("--num-envs", type=click.IntRange(min=1), default=8, show_default=True)
-def evaluate(ckpt, policy, arena, zone, episodes, seed, json_path, record_dir, num_envs) -> None:
+@click.option(
+    "--epsilon",
+    type=click.FloatRange(0.0, 1.0),
+    default=0.0,
+    show_default=True,
+    help="Take a random action with this probability (DQN's evaluation used 0.05); 0: greedy.",
+)
+def evaluate(
+    ckpt, policy, arena, zone, episodes, seed, json_path, record_dir, num_envs, epsilon
+) -> None:
     """Evaluate checkpoint CKPT (or --policy) on held-out episodes."""
     import json
 
@@ -320,11 +346,14 @@ def evaluate(ckpt, policy, arena, zone, episodes, seed, json_path, record_dir, n
         _writable(json_path, "--json")
     if record_dir is not None:
         _writable(record_dir, "--record", folder=True)
-    config, act, _ = _policy_from(ckpt, policy, arena, zone, seed)
+    config, act, labels = _policy_from(ckpt, policy, arena, zone, seed)
+    if epsilon > 0:
+        act = epsilon_greedy(act, len(labels), epsilon, seed)
     rows = run_episodes(config, act, episodes, seed=seed, num_envs=num_envs, record_dir=record_dir)
-    summary = summarise(rows)
+    summary = {**summarise(rows), "epsilon": epsilon}
     who = str(ckpt) if ckpt is not None else f"policy {policy}"
-    click.echo(f"{who} on {config.arena} zone {config.zone or 'default'}, seed {seed}")
+    noise = f", epsilon {epsilon:g}" if epsilon > 0 else ""
+    click.echo(f"{who} on {config.arena} zone {config.zone or 'default'}, seed {seed}{noise}")
     click.echo(format_table(summary))
     if json_path is not None:
         write_json(json.loads(json.dumps({**summary, "rows": rows}, default=str)), json_path)

@@ -82,3 +82,37 @@ def test_config_files_layer_in_order_and_errors_name_the_file(tmp_path):
     assert result.exit_code == 2
     assert "bad.toml" in result.output and "hiden" in result.output
     assert "base.toml" not in result.output
+
+
+def test_epsilon_greedy_replaces_a_share_of_actions():
+    import numpy as np
+
+    from quaddqn.cli import epsilon_greedy
+
+    obs = {"depth": np.zeros((1000, 1, 4, 4), dtype=np.uint8)}
+    greedy = epsilon_greedy(lambda o: np.full(len(o["depth"]), 2), 5, 0.0, seed=0)
+    assert (greedy(obs) == 2).all()
+    noisy = epsilon_greedy(lambda o: np.full(len(o["depth"]), 2), 5, 0.5, seed=0)
+    actions = np.concatenate([noisy(obs) for _ in range(20)])
+    # action 2 stays with probability 0.5 + 0.5 / 5 = 0.6; every other with 0.1
+    shares = np.bincount(actions, minlength=5) / len(actions)
+    assert np.allclose(shares, [0.1, 0.1, 0.6, 0.1, 0.1], atol=0.01)
+    first, second = (
+        epsilon_greedy(lambda o: np.full(len(o["depth"]), 2), 5, 0.5, seed=3) for _ in range(2)
+    )
+    assert np.array_equal(first(obs), second(obs))  # the same seed, the same draws
+
+
+def test_eval_epsilon_is_reproducible_and_checked(tmp_path):
+    import json
+
+    args = ["eval", "--policy", "straight", "--zone", "A", "--episodes", "3", "--num-envs", "3"]
+    outs = []
+    for name in ("a", "b"):
+        path = tmp_path / f"{name}.json"
+        result = CliRunner().invoke(main, [*args, "--epsilon", "0.5", "--json", str(path)])
+        assert result.exit_code == 0, result.output
+        outs.append(json.loads(path.read_text()))
+    assert outs[0] == outs[1] and outs[0]["epsilon"] == 0.5
+    result = CliRunner().invoke(main, [*args, "--epsilon", "1.5"])
+    assert result.exit_code == 2 and "--epsilon" in result.output
