@@ -5,11 +5,13 @@ per training phase (``AB``, ``D``, ``all`` / ``avoid``, ``goals``), each with it
 and ``eval_<name>.json`` files from ``quaddqn eval --json``::
 
     .venv/bin/python experiments/summarise.py runs/wobbles-seed0 runs/wobbles-seed1 ... \\
-        [--eval eval_D] [--json FILE]
+        [--eval D] [--phases AB D] [--json FILE]
 
 Columns: success and collisions of each evaluation (held-out seeds), training episodes and env
 steps summed over the phases, and trainer time (the training loop's own clock, from the last
-``wall_s`` of each phase's ``metrics.csv``) summed over the phases.
+``wall_s`` of each phase's ``metrics.csv``) summed over the phases. A second table gives the
+paper's smoothness figures per phase: the largest roll in the last 100 episodes and the share of
+sharp turn commands (the largest yaw rates) in the first and the last 100.
 """
 
 from __future__ import annotations
@@ -24,10 +26,10 @@ from pathlib import Path
 PHASES = ("avoid", "AB", "goals", "D", "all")
 
 
-def phase_totals(folder: Path) -> dict:
-    """Episodes, env steps and trainer seconds summed over the phases found in ``folder``."""
+def phase_totals(folder: Path, phases: tuple[str, ...] = PHASES) -> dict:
+    """Episodes, env steps and trainer seconds summed over ``phases`` found in ``folder``."""
     totals = {"phases": [], "episodes": 0, "env_steps": 0, "trainer_s": 0.0}
-    for phase in PHASES:
+    for phase in phases:
         metrics = folder / phase / "metrics.csv"
         if not metrics.exists():
             continue
@@ -40,6 +42,31 @@ def phase_totals(folder: Path) -> dict:
         totals["env_steps"] += max(int(r["global_step"]) for r in rows)
         totals["trainer_s"] += float(rows[-1]["wall_s"])
     return totals
+
+
+def smoothness(folder: Path, n: int = 100) -> dict[str, dict]:
+    """Per phase: the largest |roll| of any of its last ``n`` episodes (deg) and the share of
+    sharp turn commands in its first and last ``n`` episodes (the paper's smoothness figures)."""
+    out = {}
+    for phase in PHASES:
+        metrics = folder / phase / "metrics.csv"
+        if not metrics.exists():
+            continue
+        with metrics.open() as handle:
+            rows = list(csv.DictReader(handle))
+        if len(rows) < 2 * n:
+            continue
+
+        def share(part: list[dict]) -> float:
+            steps = sum(int(r["length"]) for r in part)
+            return sum(float(r["sharp_share"]) * int(r["length"]) for r in part) / steps
+
+        out[phase] = {
+            "roll_max_abs_deg_last": max(float(r["roll_max_abs_deg"]) for r in rows[-n:]),
+            "sharp_share_first": share(rows[:n]),
+            "sharp_share_last": share(rows[-n:]),
+        }
+    return out
 
 
 def evaluations(folder: Path) -> dict[str, dict]:
@@ -55,9 +82,17 @@ def evaluations(folder: Path) -> dict[str, dict]:
     return out
 
 
-def summarise(folders: list[Path]) -> dict:
-    """Per-folder rows and, per evaluation, the mean, min and max over folders."""
-    rows = [{"folder": str(f), **phase_totals(f), "evals": evaluations(f)} for f in folders]
+def summarise(folders: list[Path], phases: tuple[str, ...] = PHASES) -> dict:
+    """Per-folder rows (totals over ``phases``) and, per evaluation, the mean, min and max."""
+    rows = [
+        {
+            "folder": str(f),
+            **phase_totals(f, phases),
+            "evals": evaluations(f),
+            "smooth": smoothness(f),
+        }
+        for f in folders
+    ]
     names = sorted({name for r in rows for name in r["evals"]})
     spread = {}
     for name in names:
@@ -96,6 +131,17 @@ def markdown(summary: dict, names: list[str]) -> str:
             f"{100 * c['mean']:.1f}%"
         )
     lines.append("| " + " | ".join(cells + ["", "", ""]) + " |")
+    lines += [
+        "",
+        "| run | phase | largest roll, last 100 episodes | sharp commands, first / last 100 |",
+    ]
+    lines.append("|---|---|---|---|")
+    for row in summary["rows"]:
+        for phase, m in row["smooth"].items():
+            lines.append(
+                f"| {Path(row['folder']).name} | {phase} | {m['roll_max_abs_deg_last']:.1f} deg | "
+                f"{100 * m['sharp_share_first']:.0f}% / {100 * m['sharp_share_last']:.0f}% |"
+            )
     return "\n".join(lines)
 
 
@@ -103,13 +149,14 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folders", nargs="+", type=Path)
     parser.add_argument("--eval", action="append", default=None, help="evaluations to show")
+    parser.add_argument("--phases", nargs="+", default=list(PHASES), help="phases the totals count")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
     missing = [str(f) for f in args.folders if not f.is_dir()]
     if missing:
         print(f"summarise: no such folder: {', '.join(missing)}", file=sys.stderr)
         return 2
-    summary = summarise(args.folders)
+    summary = summarise(args.folders, tuple(args.phases))
     print(markdown(summary, args.eval or summary["evals"]))
     if args.json is not None:
         args.json.write_text(json.dumps(summary, indent=2) + "\n")
