@@ -34,6 +34,8 @@ from quaddqn.errors import QuaddqnError
 
 #: Convolutions of the trunk: (out channels, kernel, stride).
 CONV_LAYERS = ((32, 8, 4), (64, 4, 2), (64, 3, 1), (64, 3, 1))
+#: The uint8 depth value of the far limit: the network sees depth / DEPTH_SCALE in [0, 1].
+DEPTH_SCALE = 255.0
 
 
 class QNetwork(nn.Module):
@@ -70,6 +72,9 @@ class QNetwork(nn.Module):
         self.hidden = nn.Sequential(nn.Linear(n_features + self.goal_dim, hidden), nn.ReLU())
         self.head = nn.Linear(hidden, self.n_actions)
         self.value = nn.Linear(hidden, 1) if self.dueling else None
+        # True where the first convolution's weight already holds the 1 / DEPTH_SCALE (the
+        # bfloat16 copy of a network, which folds it once a change: see Bf16Copy).
+        self.prescaled = False
 
     def forward(self, depth: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
         """Q-values ``(B, n_actions)`` of ``depth`` and ``goal`` ``(B, goal_dim)`` float
@@ -77,11 +82,13 @@ class QNetwork(nn.Module):
 
         ``depth`` is the frames ``(B, k, H, W)`` or their :func:`space_to_depth` ``(B, 16 k,
         H // 4, W // 4)`` (the same Q-values; the first convolution then runs as a 2x2 stride-1
-        convolution, which oneDNN computes faster), as uint8 (0-255, scaled here by
-        :func:`scale_depth`) or as a floating tensor :func:`scale_depth` already made.
+        convolution, which oneDNN computes faster), in the frames' units (0-255): uint8, or a
+        floating tensor of the same integers (``depth.to(dtype)``, exact in bfloat16). The
+        scaling to [0, 1] is folded into the first convolution's weight (``weight / 255``), so
+        that no pass over the images divides.
         """
         if not depth.is_floating_point():
-            depth = scale_depth(depth)
+            depth = depth.to(self.trunk[0].weight.dtype)
         features = self._features(depth)  # (B, 64 * h * w)
         if self.goal_dim:
             if goal is None:
@@ -94,11 +101,13 @@ class QNetwork(nn.Module):
         return self.value(hidden) + advantage - advantage.mean(dim=1, keepdim=True)
 
     def _features(self, depth: torch.Tensor) -> torch.Tensor:
-        """The trunk's output ``(B, 64 * h * w)`` of scaled frames or their space-to-depth."""
-        if depth.shape[1] == self.in_frames:
-            return self.trunk(depth)
+        """The trunk's output ``(B, 64 * h * w)`` of the frames (0-255) or their space-to-depth."""
         first = self.trunk[0]
-        x = F.conv2d(depth, space_to_depth_weight(first.weight), first.bias)  # (B, 32, h, w)
+        weight = first.weight if self.prescaled else first.weight / DEPTH_SCALE
+        if depth.shape[1] == self.in_frames:
+            x = F.conv2d(depth, weight, first.bias, first.stride)  # (B, 32, h, w)
+        else:
+            x = F.conv2d(depth, space_to_depth_weight(weight), first.bias)  # (B, 32, h, w)
         for layer in itertools.islice(self.trunk, 1, None):
             x = layer(x)
         return x
@@ -139,12 +148,6 @@ def space_to_depth_weight(weight: torch.Tensor) -> torch.Tensor:
     return taps.reshape(out, frames * BLOCK * BLOCK, kh // BLOCK, kw // BLOCK)
 
 
-def scale_depth(depth: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """uint8 depth ``(B, k, H, W)`` as ``dtype`` in [0, 1]: ``depth / 255`` computed in float32,
-    then rounded to ``dtype`` (what autocast would give the first convolution)."""
-    return (depth.float() / 255.0).to(dtype)
-
-
 @torch.no_grad()
 def double_dqn_targets(
     online: nn.Module,
@@ -162,7 +165,7 @@ def double_dqn_targets(
     false ``a* = argmax_a Q_target(s', a)`` (the plain DQN max, for ablations). ``reward`` ``(B,)``
     is the (n-step) return, ``gamma_n`` ``(B,)`` or scalar the discount ``gamma^n`` of the
     bootstrap, ``terminated`` ``(B,)`` true only for real terminations. ``next_depth`` is uint8
-    or already scaled (:func:`scale_depth`), so that the two networks share one scaling.
+    or already cast to the networks' dtype, so that the two networks share one cast.
     """
     q_target = target(next_depth, next_goal).float()  # (B, A)
     if double:
@@ -397,7 +400,7 @@ class DQNLearner:
                 online,
                 self._target_net(),
                 reward,
-                scale_depth(next_depth, self._compute_dtype),  # shared by both networks
+                next_depth.to(self._compute_dtype),  # one cast for both networks
                 next_goal,
                 terminated,
                 gamma_n,
@@ -458,48 +461,59 @@ class DQNLearner:
 
 
 class Bf16Copy:
-    """A bfloat16 copy of a float32 network that computes for it, as bf16 autocast would.
+    """A bfloat16 copy of a float32 :class:`QNetwork` that computes for it, as bf16 autocast would.
 
     Autocast casts every weight to bfloat16 at every forward pass; this copy casts them once per
     change of the float32 weights (the master, which the optimizer steps and checkpoints hold).
-    :meth:`module` refreshes the copy when the master changed: after :meth:`master_changed`, or
-    when any master tensor's version counter moved (``load_state_dict``, ``copy_``, in-place
-    ops; not ``.data`` writes, nor the fused optimizers, whose callers say so). Gradients of a
-    backward pass through the copy go to the master with :meth:`grads_to_master`, cast to
-    float32 as autocast's backward casts them.
+    The first convolution's weight is held as ``bf16(weight / DEPTH_SCALE)``, the value autocast
+    gives the folded weight, and its gradient goes back through the same division, so that the
+    numbers stay autocast's. :meth:`module` refreshes the copy when the master changed: after
+    :meth:`master_changed`, or when any master tensor's version counter moved
+    (``load_state_dict``, ``copy_``, in-place ops; not ``.data`` writes, nor the fused
+    optimizers, whose callers say so). Gradients of a backward pass through the copy go to the
+    master with :meth:`grads_to_master`, cast to float32 as autocast's backward casts them.
     """
 
-    def __init__(self, master: nn.Module) -> None:
+    def __init__(self, master: QNetwork) -> None:
         self.master = master
         self._copy = copy.deepcopy(master).to(torch.bfloat16)
+        self._copy.prescaled = True
+        # Every parameter but the first convolution's weight (index 0) is a plain cast.
+        self._mine = list(self._copy.parameters())
+        self._masters = list(master.parameters())
+        assert self._masters[0] is master.trunk[0].weight
         self._versions: tuple[int, ...] | None = None  # of the master at the last refresh
 
     def master_changed(self) -> None:
         """Mark the master's weights as changed (refreshed at the next :meth:`module`)."""
         self._versions = None
 
-    def module(self) -> nn.Module:
+    def module(self) -> QNetwork:
         """The bfloat16 network, its weights those of the master rounded to bfloat16."""
-        versions = tuple(p._version for p in self.master.parameters())
+        versions = tuple(p._version for p in self._masters)
         if versions != self._versions:
             with torch.no_grad():
-                for mine, master in zip(
-                    self._copy.parameters(), self.master.parameters(), strict=True
-                ):
-                    mine.copy_(master)
+                torch._foreach_copy_(self._mine[1:], self._masters[1:])
+                self._mine[0].copy_(self._masters[0] / DEPTH_SCALE)
             self._versions = versions
         return self._copy
 
     def grads_to_master(self) -> None:
         """Move the copy's gradients to the master's ``.grad`` as float32; the copy keeps none."""
-        for mine, master in zip(self._copy.parameters(), self.master.parameters(), strict=True):
+        into, grads = [], []
+        for master, mine in zip(self._masters, self._mine, strict=True):
             if mine.grad is None:
                 master.grad = None
                 continue
             if master.grad is None:
                 master.grad = torch.empty_like(master)
-            master.grad.copy_(mine.grad)
+            into.append(master.grad)
+            grads.append(mine.grad)
             mine.grad = None
+        if grads:
+            torch._foreach_copy_(into, grads)  # one call for all the casts
+        if self._masters[0].grad is not None:
+            self._masters[0].grad.div_(DEPTH_SCALE)  # the fold's backward, in float32 as autocast
 
 
 def synthetic_batch(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from functools import partial
 
 import numpy as np
 import pytest
@@ -17,7 +18,6 @@ from quaddqn.dqn import (
     QNetwork,
     double_dqn_targets,
     measure_update_ms,
-    scale_depth,
     space_to_depth,
     synthetic_batch,
 )
@@ -166,30 +166,52 @@ def test_space_to_depth_moves_each_block_into_channels(dtype, shape):
         assert np.array_equal(out.numpy(), expected)
 
 
-def _loss_and_grads(net: nn.Module, depth: torch.Tensor, goal: torch.Tensor):
+def _loss_and_grads(net: nn.Module, depth: torch.Tensor, goal: torch.Tensor, forward=None):
     net.zero_grad()
-    q = net(depth, goal)
+    q = (forward or net)(depth, goal)
     (q * torch.arange(1.0, 6.0, dtype=q.dtype)).sum().backward()
     return q.detach().float(), [p.grad.float() for p in net.parameters()]
 
 
+def _plain_forward(net: QNetwork, scaled: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """The reference: the layers' own modules (nn.Conv2d, 8x8 stride 4) on depth / 255."""
+    features = torch.cat([net.trunk(scaled), goal], dim=1)
+    return net.head(net.hidden(features))
+
+
+def _relative_errors(values, reference) -> np.ndarray:
+    """Max abs error of each tensor relative to the largest magnitude of its reference."""
+    pairs = zip(values, reference, strict=True)
+    return np.array([float((v - r).abs().max() / r.abs().max()) for v, r in pairs])
+
+
 @pytest.mark.parametrize("frames, image_hw", [(1, (84, 84)), (3, (86, 90))])
-@pytest.mark.parametrize("dtype, tolerance", [(torch.float32, 1e-5), (torch.bfloat16, 1e-2)])
-def test_space_to_depth_path_is_the_plain_convolution(frames, image_hw, dtype, tolerance):
-    # The same network on the frames (nn.Conv2d, 8x8 stride 4) and on their space-to-depth
-    # (its weight as a 2x2 stride-1 convolution): the same Q-values and weight gradients, to
-    # the rounding of the dtype (relative to the size of each tensor).
+@pytest.mark.parametrize("bf16", [False, True])
+def test_folded_scale_and_space_to_depth_give_the_plain_convolution(frames, image_hw, bf16):
+    # The network on the unscaled frames (uint8, or cast to float: 1/255 folded into the first
+    # weight), plain or as their space-to-depth (the weight as a 2x2 stride-1 convolution):
+    # the Q-values and weight gradients of the plain float32 convolution on depth / 255. In
+    # float32 to its rounding; in bf16 autocast (what the learner computes) no farther from
+    # float32 than autocast's plain path on depth / 255 is (bf16 alone puts some gradients of
+    # this random network 10% off), and the Q-values within 1%.
     torch.manual_seed(0)
-    net = QNetwork(5, frames, image_hw, goal_dim=3, hidden=64).to(dtype)
+    net = QNetwork(5, frames, image_hw, goal_dim=3, hidden=64)
     assert net.trunk[0].weight.shape == (32, frames, 8, 8)
     depth = torch.randint(0, 256, (4, frames, *image_hw), dtype=torch.uint8)
-    goal = torch.randn(4, 3, dtype=dtype)
-    scaled = (depth.float() / 255.0).to(dtype)
-    plain_q, plain_grads = _loss_and_grads(net, scaled, goal)
-    s2d_q, s2d_grads = _loss_and_grads(net, space_to_depth(scaled), goal)
-    for plain, s2d in zip([plain_q, *plain_grads], [s2d_q, *s2d_grads], strict=True):
-        assert (s2d - plain).abs().max() <= tolerance * plain.abs().max()
-    assert torch.equal(scale_depth(space_to_depth(depth), dtype), space_to_depth(scaled))
+    goal = torch.randn(4, 3)
+    scaled = depth.float() / 255.0
+    plain = partial(_plain_forward, net)
+    reference = _loss_and_grads(net, scaled, goal, plain)
+    reference = [reference[0], *reference[1]]
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        q, grads = _loss_and_grads(net, scaled, goal, plain)
+        bound = np.maximum(2 * _relative_errors([q, *grads], reference), 1e-2) if bf16 else 1e-5
+        s2d = space_to_depth(depth)
+        for given in (depth, s2d, depth.float(), s2d.float()):
+            q, grads = _loss_and_grads(net, given, goal)
+            errors = _relative_errors([q, *grads], reference)
+            assert np.all(errors <= bound), (given.shape, given.dtype, errors)
+            assert errors[0] <= (1e-2 if bf16 else 1e-5)
 
 
 def test_learner_with_space_to_depth_gives_the_networks_q_values():
