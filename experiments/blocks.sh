@@ -17,6 +17,7 @@ $Q train --arena blocks --zone goals --episodes "${GOAL_EPISODES:-800}" --seed "
   --init "$OUT/avoid/best.pt" --run-dir "$OUT/goals" --config "$HERE/configs/blocks_goals.toml" \
   --quiet
 $Q eval "$OUT/goals/best.pt" --zone goals --episodes "$N" --json "$OUT/eval_goals.json"
+$Q eval "$OUT/goals/latest.pt" --zone goals --episodes "$N" --json "$OUT/eval_goals_latest.json"
 if [ ! -f "$OUT/../reactive_goals.json" ]; then
   $Q eval --policy reactive --arena blocks --zone goals --episodes "$N" \
     --json "$OUT/../reactive_goals.json"

@@ -25,6 +25,7 @@ $Q train --arena wobbles --zone A,B --episodes "$PRE" --seed "$SEED" --run-dir "
 $Q train --arena wobbles --zone D --episodes "$MAIN" --seed "$SEED" --init "$OUT/AB/best.pt" \
   --run-dir "$OUT/D" --config "$HERE/configs/wobbles_D.toml" "${EXTRA_ARGS[@]}" --quiet
 $Q eval "$OUT/D/best.pt" --zone D --episodes "$N" --json "$OUT/eval_D.json"
+$Q eval "$OUT/D/latest.pt" --zone D --episodes "$N" --json "$OUT/eval_D_latest.json"
 LAST="$OUT/D"
 if [ "$FINAL" -gt 0 ]; then
   $Q train --arena wobbles --zone all --episodes "$FINAL" --seed "$SEED" --init "$OUT/D/best.pt" \
