@@ -165,14 +165,14 @@ def test_missing_required_key(tmp_path):
 
 
 def test_the_shipped_checkpoint_evaluates_on_a_fresh_clone():
-    """checkpoints/ holds a trained zone D policy that eval and replay use without training."""
+    """checkpoints/ holds a trained Wobbles policy that eval and replay use without training."""
     from pathlib import Path
 
     from quaddqn.agent import load_policy
     from quaddqn.evaluate import run_episodes
 
-    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "wobbles-D-seed0.pt"
-    config, act = load_policy(shipped)
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "wobbles-seed1.pt"
+    config, act = load_policy(shipped, zone="D")
     assert config.arena == "wobbles" and config.zone == "D"
     rows = run_episodes(config, act, 2, seed=0, num_envs=2)
     assert len(rows) == 2 and all(r["length"] > 0 for r in rows)
