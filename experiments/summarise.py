@@ -26,17 +26,21 @@ from pathlib import Path
 PHASES = ("avoid", "AB", "goals", "D", "all")
 
 
+def phase_rows(folder: Path, phases: tuple[str, ...] = PHASES):
+    """``(phase, metrics rows)`` of each of ``phases`` whose ``metrics.csv`` has episodes."""
+    for phase in phases:
+        metrics = folder / phase / "metrics.csv"
+        if metrics.exists():
+            with metrics.open() as handle:
+                rows = list(csv.DictReader(handle))
+            if rows:
+                yield phase, rows
+
+
 def phase_totals(folder: Path, phases: tuple[str, ...] = PHASES) -> dict:
     """Episodes, env steps and trainer seconds summed over ``phases`` found in ``folder``."""
     totals = {"phases": [], "episodes": 0, "env_steps": 0, "trainer_s": 0.0}
-    for phase in phases:
-        metrics = folder / phase / "metrics.csv"
-        if not metrics.exists():
-            continue
-        with metrics.open() as handle:
-            rows = list(csv.DictReader(handle))
-        if not rows:
-            continue
+    for phase, rows in phase_rows(folder, phases):
         totals["phases"].append(phase)
         totals["episodes"] += len(rows)
         totals["env_steps"] += max(int(r["global_step"]) for r in rows)
@@ -48,12 +52,7 @@ def smoothness(folder: Path, n: int = 100) -> dict[str, dict]:
     """Per phase: the largest |roll| of any of its last ``n`` episodes (deg) and the share of
     sharp turn commands in its first and last ``n`` episodes (the paper's smoothness figures)."""
     out = {}
-    for phase in PHASES:
-        metrics = folder / phase / "metrics.csv"
-        if not metrics.exists():
-            continue
-        with metrics.open() as handle:
-            rows = list(csv.DictReader(handle))
+    for phase, rows in phase_rows(folder):
         if len(rows) < 2 * n:
             continue
 
