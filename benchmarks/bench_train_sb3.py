@@ -43,7 +43,6 @@ import torch
 
 from quaddqn.bench import numba_threads, report
 from quaddqn.bench.train import WARMUP_STEPS, Timed, measure, prepare
-from quaddqn.dqn import QNetwork
 from quaddqn.env import QuadNavEnv
 
 
@@ -51,22 +50,8 @@ def sb3_model(arena: str, zone: str, trainer, seed: int):
     """SB3's DQN with the settings of ``trainer``'s config and quaddqn's network."""
     from stable_baselines3 import DQN
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-    class QuaddqnFeatures(BaseFeaturesExtractor):
-        """QNetwork up to its dense hidden layer (SB3 adds the linear head)."""
-
-        def __init__(self, observation_space, hidden: int = 512) -> None:
-            super().__init__(observation_space, features_dim=hidden)
-            depth = observation_space["depth"]
-            net = QNetwork(
-                1, depth.shape[0], depth.shape[1:], goal_dim=3, hidden=hidden
-            )  # the head is dropped
-            self.trunk, self.hidden = net.trunk, net.hidden
-
-        def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-            features = self.trunk(obs["depth"] / 255.0)  # (B, 1600) at 84x84
-            return self.hidden(torch.cat([features, obs["goal"]], dim=1))  # (B, 512)
+    from quaddqn.sb3 import QuaddqnFeatures  # QNetwork's trunk and dense layer
 
     cfg = trainer.config
     n = cfg.run.num_envs
