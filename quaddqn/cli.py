@@ -13,6 +13,7 @@ from pathlib import Path
 import click
 
 from quaddqn.errors import QuaddqnError
+from quaddqn.seeds import EVAL_SEED_STRIDE, EVAL_SEEDS
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -303,13 +304,15 @@ _policy_option = click.option(
 @_policy_option
 @_arena_option
 @_zone_option
-@click.option("--episodes", type=click.IntRange(min=1), default=100, show_default=True)
+@click.option(
+    "--episodes", type=click.IntRange(1, EVAL_SEED_STRIDE), default=100, show_default=True
+)
 @click.option(
     "--seed",
-    type=int,
+    type=click.IntRange(0, EVAL_SEEDS - 1),
     default=0,
     show_default=True,
-    help="Evaluation seed (layouts kept apart from training seeds).",
+    help="Evaluation seed (layouts kept apart from training and validation seeds).",
 )
 @click.option(
     "--json",

@@ -16,10 +16,8 @@ import numpy as np
 from quaddqn.env import NavConfig, NavVectorEnv, euler_angles
 from quaddqn.recording import Recording
 from quaddqn.scene import Scene
+from quaddqn.seeds import eval_seed
 from quaddqn.tasks import END_COLLISION, END_GOAL, END_TIME_LIMIT
-
-#: Evaluation seeds start here; training seeds stay below it.
-EVAL_SEED_BASE = 1_000_000_000
 
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 
@@ -34,11 +32,6 @@ SUMMARY_KEYS = (
 )
 
 
-def eval_seed(seed: int, episode: int) -> int:
-    """The reset seed of evaluation episode ``episode`` for evaluation seed ``seed``."""
-    return EVAL_SEED_BASE + seed * 100_000 + episode
-
-
 def run_episodes(
     config: NavConfig,
     policy: Policy,
@@ -47,8 +40,17 @@ def run_episodes(
     num_envs: int = 8,
     record_dir: Path | None = None,
     on_episode: Callable[[dict], None] | None = None,
+    reset_seed: Callable[[int], int] | None = None,
 ) -> list[dict]:
-    """Fly ``episodes`` episodes of ``policy``; one row of plain numbers per episode, in order."""
+    """Fly ``episodes`` episodes of ``policy``; one row of plain numbers per episode, in order.
+
+    Episode ``j`` is reset with ``reset_seed(j)``, by default :func:`eval_seed` ``(seed, j)``.
+    """
+    if reset_seed is None:
+
+        def reset_seed(j: int) -> int:
+            return eval_seed(seed, j)
+
     n = max(1, min(num_envs, episodes))
     env = NavVectorEnv(n, config, autoreset=False)
     sim = env.sim
@@ -65,11 +67,11 @@ def run_episodes(
         for i in np.flatnonzero(mask):
             if next_episode < episodes:
                 slot_episode[i] = next_episode
-                seeds[i] = eval_seed(seed, next_episode)
+                seeds[i] = reset_seed(next_episode)
                 next_episode += 1
             else:
                 slot_episode[i] = -1
-                seeds[i] = eval_seed(seed, episodes + int(i))  # idle slot: keep it sane
+                seeds[i] = reset_seed(episodes + int(i))  # idle slot: keep it sane
         new_obs, _ = env.reset(seed=seeds, options={"reset_mask": mask})
         for i in np.flatnonzero(mask):
             stats[i] = _Stats()
@@ -103,9 +105,8 @@ def run_episodes(
         for i in np.flatnonzero(done):
             if slot_episode[i] < 0:
                 continue
-            row = _row(
-                int(slot_episode[i]), eval_seed(seed, int(slot_episode[i])), info, int(i), stats[i]
-            )
+            episode = int(slot_episode[i])
+            row = _row(episode, reset_seed(episode), info, int(i), stats[i])
             rows[row["episode"]] = row
             if recordings[i] is not None:
                 recordings[i].end_reason = row["end_reason"]

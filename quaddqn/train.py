@@ -12,7 +12,12 @@ A run folder holds:
 - ``metrics.csv`` — one row per finished episode (:data:`METRIC_COLUMNS`);
 - ``tb/`` — TensorBoard scalars (``charts/episodic_return``, ``charts/SPS``,
   ``losses/td_loss``, ``losses/q_values``, ...);
+- ``validation.csv`` — one row per validation: every ``validate_every`` episodes (and at the
+  end) the greedy network flies the same ``validate_episodes`` episodes, drawn from validation
+  seeds that neither training nor ``quaddqn eval`` uses (:mod:`quaddqn.seeds`);
 - ``latest.pt``, ``best.pt`` — policies (network + config) that ``quaddqn eval`` loads alone;
+  ``best.pt`` is the network of the best validation (success rate, then fewer collisions), or
+  with ``validate_every = 0`` of the best rolling training success rate;
 - ``resume.pt`` — everything else ``--resume`` needs: target network, optimizer, replay memory,
   the simulator's state, counters and random states.
 """
@@ -54,8 +59,10 @@ from quaddqn.checkpoint import (
 from quaddqn.dqn import DQNConfig, DQNLearner
 from quaddqn.env import NavConfig, NavVectorEnv
 from quaddqn.errors import QuaddqnError
+from quaddqn.evaluate import run_episodes, summarise
 from quaddqn.memory import ReplayMemory, bytes_needed
 from quaddqn.schedules import crossings, linear_epsilon
+from quaddqn.seeds import validation_seed
 
 logger = logging.getLogger(__name__)
 
@@ -81,6 +88,17 @@ METRIC_COLUMNS = (
     "epsilon",
     "wall_s",
 )
+VALIDATION_COLUMNS = (
+    "episode",
+    "global_step",
+    "success_rate",
+    "collision_rate",
+    "timeout_rate",
+    "mean_return",
+    "mean_length",
+    "score",
+    "best",
+)
 
 
 @dataclass(frozen=True)
@@ -91,7 +109,10 @@ class RunConfig:
     episodes: int = 1000  # stop after this many finished episodes (0: no episode limit) ...
     steps: int = 0  # ... or this many env steps summed over drones (0: none), whichever first
     checkpoint_interval: int = 20_000  # env steps between latest.pt/resume.pt writes
-    best_window: int = 50  # episodes in the rolling success rate that picks best.pt
+    validate_every: int = 50  # training episodes between validations (0: none; best.pt then
+    # by the rolling training success rate of the last best_window episodes)
+    validate_episodes: int = 50  # greedy episodes of a validation (the same seeds every time)
+    best_window: int = 50
     device: str = "cpu"
     threads: int = 1  # torch intra-op threads (1 is fastest on 2 cores: env and learner
     # alternate, and two threads each oversubscribe them); 0: torch's default
@@ -106,6 +127,11 @@ class RunConfig:
                 raise QuaddqnError(f"run config: {key}: must be >= 0, got {getattr(self, key)}")
         if self.checkpoint_interval < 1:
             raise QuaddqnError("run config: checkpoint_interval: must be >= 1")
+        for key in ("validate_every", "best_window"):
+            if getattr(self, key) < 0:
+                raise QuaddqnError(f"run config: {key}: must be >= 0, got {getattr(self, key)}")
+        if self.validate_every > 0 and self.validate_episodes < 1:
+            raise QuaddqnError("run config: validate_episodes: must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -206,7 +232,7 @@ class Trainer:
         self.seed = seed
         cfg = config
         if cfg.run.threads > 0:
-            torch.set_num_threads(cfg.run.threads)
+            set_torch_threads(cfg.run.threads)
         self.env = NavVectorEnv(cfg.run.num_envs, cfg.env)
         n_actions = int(self.env.single_action_space.n)
         image_hw = tuple(self.env.single_observation_space["depth"].shape[1:])
@@ -240,6 +266,7 @@ class Trainer:
         self.global_step = 0
         self.episodes = 0
         self.best_score = -math.inf
+        self.validated_at = -1  # the episode count of the last validation
         self.recent_success: deque[float] = deque(maxlen=cfg.run.best_window)
         self.recent_return: deque[float] = deque(maxlen=cfg.run.best_window)
         self.stats = _EpisodeStats(cfg.run.num_envs)
@@ -274,6 +301,7 @@ class Trainer:
         self.lock()
         save_config(self.config, self.run_dir / "config.toml")
         write_text_atomic(self.run_dir / "metrics.csv", ",".join(METRIC_COLUMNS) + "\n")
+        write_text_atomic(self.run_dir / "validation.csv", ",".join(VALIDATION_COLUMNS) + "\n")
         self.obs, _ = self.env.reset(seed=self.seed * 1000)
         self.memory.start(self.obs["depth"], self.obs["goal"])
 
@@ -391,6 +419,7 @@ class Trainer:
                 "global_step": self.global_step,
                 "episodes": self.episodes,
                 "best_score": self.best_score,
+                "validated_at": self.validated_at,
                 "wall_s": self.wall_s,
             },
             "recent_success": list(self.recent_success),
@@ -429,7 +458,9 @@ class Trainer:
             ) from None
         if not _finite_weights(self.learner.online):
             raise QuaddqnError(f"{self.run_dir / 'resume.pt'}: learner: non-finite weights")
-        _truncate_metrics(self.run_dir / "metrics.csv", self.episodes)
+        # metrics.csv numbers episodes from 0; validation.csv by the episodes finished before it.
+        _truncate_csv(self.run_dir / "metrics.csv", METRIC_COLUMNS, self.episodes - 1)
+        _truncate_csv(self.run_dir / "validation.csv", VALIDATION_COLUMNS, self.episodes)
 
     def _load(self, payload: dict) -> None:
         self.learner.load_state_dict(payload["learner"])
@@ -440,6 +471,7 @@ class Trainer:
         self.global_step = int(counters["global_step"])
         self.episodes = int(counters["episodes"])
         self.best_score = float(counters["best_score"])
+        self.validated_at = int(counters.get("validated_at", -1))
         self.wall_s = float(counters["wall_s"])
         self.recent_success.extend(payload["recent_success"])
         self.recent_return.extend(payload["recent_return"])
@@ -492,7 +524,7 @@ class Trainer:
                     interrupted = True
                     break
                 started = time.perf_counter()
-                before = self.global_step
+                before, episodes_before = self.global_step, self.episodes
                 rows = self.step()
                 self.wall_s += time.perf_counter() - started
                 for row in rows:
@@ -501,7 +533,11 @@ class Trainer:
                 if rows:
                     metrics.flush()
                     bar.update(len(rows))
-                    self._maybe_best()
+                    every = self.config.run.validate_every
+                    if every == 0:
+                        self._maybe_best()
+                    elif crossings(episodes_before, self.episodes, every):
+                        self.validate(writer)
                 now = time.perf_counter()
                 if now - sps_clock >= 5.0:
                     sps = (self.global_step - sps_steps) / (now - sps_clock)
@@ -534,6 +570,14 @@ class Trainer:
             stop.restore()
             bar.close()
             metrics.close()
+        try:
+            if (
+                self.done()
+                and self.config.run.validate_every > 0
+                and self.validated_at != self.episodes
+            ):
+                self.validate(writer)  # the last network is a candidate for best.pt too
+        finally:
             writer.flush()
             writer.close()
         self.save()
@@ -555,6 +599,67 @@ class Trainer:
         writer.add_scalar("charts/success", row["success"], step)
         writer.add_scalar("charts/roll_max_abs_deg", row["roll_max_abs_deg"], step)
         writer.add_scalar("charts/sharp_share", row["sharp_share"], step)
+
+    def validate(self, writer=None) -> dict:
+        """Fly the greedy network over the validation episodes; save ``best.pt`` if it scores
+        best so far; append a row to ``validation.csv``. Touches no state training uses (its
+        env, random streams and memory), so a run with validation trains exactly as one
+        without."""
+        started = time.perf_counter()
+        run = self.config.run
+        learner = self.learner
+
+        def greedy(obs: dict[str, np.ndarray]) -> np.ndarray:
+            return learner.q_values(obs).argmax(axis=1).astype(np.int64)
+
+        rows = run_episodes(
+            self.config.env,
+            greedy,
+            run.validate_episodes,
+            num_envs=min(8, run.validate_episodes),
+            reset_seed=validation_seed,
+        )
+        summary = summarise(rows)
+        if self.env.sim.routes.has_goal(np.arange(run.num_envs)).any():
+            score = (
+                summary["success_rate"]
+                - 1e-3 * summary["collision_rate"]
+                + 1e-6 * summary["mean_return"]
+            )
+        else:  # avoid only: no goal to reach, so the longest survival wins
+            score = summary["mean_return"]
+        best = score >= self.best_score  # ties go to the later, longer-trained network
+        if best:
+            self.best_score = score
+            self._check_finite()
+            payload = {**self.policy_payload(), "score": score, "validation": _plain(summary)}
+            save_checkpoint(self.run_dir / "best.pt", payload)
+        self.validated_at = self.episodes
+        row = {
+            "episode": self.episodes,
+            "global_step": self.global_step,
+            **{k: summary[k] for k in VALIDATION_COLUMNS[2:7]},
+            "score": score,
+            "best": int(best),
+        }
+        path = self.run_dir / "validation.csv"
+        try:
+            with open(path, "a", newline="") as out:
+                csv.DictWriter(out, fieldnames=VALIDATION_COLUMNS).writerow(row)
+        except OSError as exc:
+            raise QuaddqnError(f"{path}: cannot write: {exc.strerror}") from None
+        if writer is not None:
+            for key in ("success_rate", "collision_rate", "mean_return"):
+                writer.add_scalar(f"validation/{key}", summary[key], self.global_step)
+        logger.info(
+            "validation at episode %d: success %.1f%%, collisions %.1f%%%s (%.1f s)",
+            self.episodes,
+            100 * summary["success_rate"],
+            100 * summary["collision_rate"],
+            ", best so far" if best else "",
+            time.perf_counter() - started,
+        )
+        return summary
 
     def _maybe_best(self) -> None:
         score = self.score()
@@ -623,18 +728,36 @@ class _StopRequest:
             signal.signal(sig, handler)
 
 
+def set_torch_threads(n: int) -> None:
+    """Run torch on ``n`` threads, for good. Numba's OpenMP threading layer, when it starts (at
+    the first parallel kernel), resets OpenMP's thread count, torch's included, to the number of
+    cores: without starting it first, a fresh process trained on 2 torch threads whatever it
+    asked for, and its numbers differed in the last bits from a second run in the same process."""
+    from numba.np.ufunc import parallel
+
+    parallel._launch_threads()
+    torch.set_num_threads(n)
+
+
+def _plain(summary: dict) -> dict:
+    """A summary's top-level numbers (a checkpoint holds only plain types)."""
+    return {k: v for k, v in summary.items() if isinstance(v, int | float | type(None))}
+
+
 def _finite_weights(network: torch.nn.Module) -> bool:
     return all(bool(torch.isfinite(p).all()) for p in network.state_dict().values())
 
 
-def _truncate_metrics(path: Path, episodes: int) -> None:
-    """Keep the header and the first ``episodes`` rows (rows after the checkpoint are redone)."""
+def _truncate_csv(path: Path, columns: tuple[str, ...], last_episode: int) -> None:
+    """Keep the header and the rows whose first column is at most ``last_episode`` (rows written
+    after the checkpoint are redone by the resumed run)."""
     if not path.is_file():
-        write_text_atomic(path, ",".join(METRIC_COLUMNS) + "\n")
+        write_text_atomic(path, ",".join(columns) + "\n")
         return
     lines = path.read_text().splitlines(keepends=True)
     buffer = io.StringIO()
-    buffer.writelines(lines[: episodes + 1])
+    buffer.writelines(lines[:1])
+    buffer.writelines(line for line in lines[1:] if int(line.split(",", 1)[0]) <= last_episode)
     write_text_atomic(path, buffer.getvalue())
 
 

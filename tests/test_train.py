@@ -328,3 +328,97 @@ def test_init_starts_from_the_checkpoint_and_explores_from_a_lower_epsilon(tmp_p
     started = load_checkpoint(second / "latest.pt")["model"]
     for key in pretrained:  # 4 steps, no update yet: the weights are the pretrained ones
         torch.testing.assert_close(pretrained[key], started[key], rtol=0, atol=0)
+
+
+def _with_run(config: TrainConfig, **run) -> TrainConfig:
+    from dataclasses import replace
+
+    return replace(config, run=replace(config.run, **run))
+
+
+def test_validation_picks_best_pt_on_its_own_seeds_and_leaves_training_alone(tmp_path):
+    from quaddqn.agent import load_policy
+    from quaddqn.evaluate import run_episodes, summarise
+    from quaddqn.seeds import validation_seed
+
+    plain = Trainer(_with_run(tiny_config(400), validate_every=0), tmp_path / "plain", seed=5)
+    plain.start()
+    plain.run(progress=False)
+    checked = Trainer(
+        _with_run(tiny_config(400), validate_every=4, validate_episodes=6), tmp_path / "val", seed=5
+    )
+    checked.start()
+    checked.run(progress=False)
+
+    # Validation flies its own env: training is bit for bit the same without it.
+    a, b = plain.learner.online.state_dict(), checked.learner.online.state_dict()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    assert _metrics(tmp_path / "plain" / "metrics.csv") == _metrics(
+        tmp_path / "val" / "metrics.csv"
+    )
+
+    with open(tmp_path / "val" / "validation.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    episodes = [int(r["episode"]) for r in rows]
+    assert episodes == sorted(episodes) and episodes[-1] == checked.episodes
+    assert len(rows) == len({e // 4 for e in episodes[:-1]}) + 1 >= 3
+    scores = [float(r["score"]) for r in rows]
+    best_row = max(i for i, s in enumerate(scores) if s == max(scores))
+    assert int(rows[best_row]["best"]) == 1
+    best = load_checkpoint(tmp_path / "val" / "best.pt")
+    assert best["episodes"] == int(rows[best_row]["episode"])
+    # An independent re-run of best.pt on the validation seeds gives the recorded success rate.
+    config, act = load_policy(tmp_path / "val" / "best.pt")
+    again = summarise(run_episodes(config, act, 6, num_envs=3, reset_seed=validation_seed))
+    assert again["success_rate"] == float(rows[best_row]["success_rate"])
+    assert again["collision_rate"] == best["validation"]["collision_rate"]
+
+
+def test_validation_seeds_lie_apart_from_evaluation_seeds():
+    from quaddqn.seeds import (
+        EVAL_SEED_BASE,
+        EVAL_SEED_STRIDE,
+        EVAL_SEEDS,
+        eval_seed,
+        validation_seed,
+    )
+
+    highest_eval = eval_seed(EVAL_SEEDS - 1, EVAL_SEED_STRIDE - 1)
+    assert EVAL_SEED_BASE <= eval_seed(0, 0) < highest_eval < validation_seed(0)
+    assert eval_seed(1, 0) == eval_seed(0, EVAL_SEED_STRIDE)  # seed s owns a stride each
+    result = CliRunner().invoke(main, ["eval", "--policy", "random", "--seed", str(EVAL_SEEDS)])
+    assert result.exit_code == 2 and "--seed" in result.output
+
+
+def test_resume_drops_validation_rows_written_after_the_checkpoint(tmp_path):
+    config = _with_run(tiny_config(200), validate_every=3, validate_episodes=2)
+    first = Trainer(config, tmp_path / "run", seed=1)
+    first.start()
+    first.run(progress=False)
+    path = tmp_path / "run" / "validation.csv"
+    kept = path.read_text()
+    with open(path, "a") as out:  # a row that a killed run wrote after its last checkpoint
+        out.write(f"{first.episodes + 2},999,1.0,0.0,0.0,1.0,10,1.0,1\n")
+    again = resume(tmp_path / "run")
+    assert path.read_text() == kept
+    assert again.validated_at == first.episodes and again.best_score == first.best_score
+
+
+def test_the_trainer_keeps_torch_on_the_threads_it_asked_for(tmp_path):
+    code = (
+        "import torch\n"
+        "from quaddqn.train import Trainer, TrainConfig, RunConfig\n"
+        "from quaddqn.env import NavConfig\n"
+        "config = TrainConfig(env=NavConfig(zone='A', max_steps=20),\n"
+        "                     run=RunConfig(num_envs=2, episodes=1, threads=1))\n"
+        f"trainer = Trainer(config, {str(tmp_path / 'run')!r})\n"
+        "trainer.start()\n"
+        "trainer.step()\n"
+        "print(torch.get_num_threads())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS",)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    assert out.stdout.strip().splitlines()[-1] == "1"
