@@ -11,7 +11,8 @@ Columns: success and collisions of each evaluation (held-out seeds), training ep
 steps summed over the phases, and trainer time (the training loop's own clock, from the last
 ``wall_s`` of each phase's ``metrics.csv``) summed over the phases. A second table gives the
 paper's smoothness figures per phase: the largest roll in the last 100 episodes and the share of
-sharp turn commands (the largest yaw rates) in the first and the last 100.
+sharp turn commands (the largest yaw rates) in the first and the last 100. A third gives, per
+phase, the validation that picked ``best.pt`` (from ``validation.csv``).
 """
 
 from __future__ import annotations
@@ -68,6 +69,27 @@ def smoothness(folder: Path, n: int = 100) -> dict[str, dict]:
     return out
 
 
+def best_picks(folder: Path) -> dict[str, dict]:
+    """Per phase with a ``validation.csv``: the validation that picked ``best.pt`` (the last row
+    marked best), and how many validations the phase ran."""
+    out = {}
+    for phase in PHASES:
+        path = folder / phase / "validation.csv"
+        if not path.exists():
+            continue
+        with path.open() as handle:
+            rows = list(csv.DictReader(handle))
+        picked = [r for r in rows if r["best"] == "1"]
+        if picked:
+            out[phase] = {
+                "episode": int(picked[-1]["episode"]),
+                "success": float(picked[-1]["success_rate"]),
+                "collision": float(picked[-1]["collision_rate"]),
+                "validations": len(rows),
+            }
+    return out
+
+
 def evaluations(folder: Path) -> dict[str, dict]:
     """``{name: summary}`` of every ``eval_*.json`` in ``folder`` (name without ``eval_``)."""
     out = {}
@@ -89,6 +111,7 @@ def summarise(folders: list[Path], phases: tuple[str, ...] = PHASES) -> dict:
             **phase_totals(f, phases),
             "evals": evaluations(f),
             "smooth": smoothness(f),
+            "best": best_picks(f),
         }
         for f in folders
     ]
@@ -140,6 +163,19 @@ def markdown(summary: dict, names: list[str]) -> str:
             lines.append(
                 f"| {Path(row['folder']).name} | {phase} | {m['roll_max_abs_deg_last']:.1f} deg | "
                 f"{100 * m['sharp_share_first']:.0f}% / {100 * m['sharp_share_last']:.0f}% |"
+            )
+    picks = [(row, phase, b) for row in summary["rows"] for phase, b in row["best"].items()]
+    if picks:
+        lines += [
+            "",
+            "| run | phase | `best.pt` from episode | its validation success / collisions |",
+        ]
+        lines.append("|---|---|---|---|")
+        for row, phase, b in picks:
+            lines.append(
+                f"| {Path(row['folder']).name} | {phase} | {b['episode']} (of "
+                f"{b['validations']} validations) | {100 * b['success']:.0f}% / "
+                f"{100 * b['collision']:.0f}% |"
             )
     return "\n".join(lines)
 

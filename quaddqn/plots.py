@@ -1,7 +1,8 @@
 """``quaddqn plot``: the paper's figures from a run's ``metrics.csv``.
 
 Average reward, episode length, and roll, pitch and yaw against episode (the paper's Figs. 8-12
-and 14-15), plus the rolling success rate and the share of sharp turn commands.
+and 14-15), plus the rolling success rate (with the greedy validations of ``validation.csv``
+where the run has them) and the share of sharp turn commands.
 """
 
 from __future__ import annotations
@@ -53,6 +54,26 @@ def read_metrics(path: Path) -> dict[str, np.ndarray]:
     return columns
 
 
+def read_validation(path: Path) -> dict[str, np.ndarray] | None:
+    """The ``episode``, ``success_rate`` and ``collision_rate`` columns of a ``validation.csv``
+    (``None`` if the run has none, or no validation yet)."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    keys = ("episode", "success_rate", "collision_rate")
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            rows = list(csv.DictReader(handle))
+        columns = {k: np.array([float(row[k]) for row in rows]) for k in keys}
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise QuaddqnError(f"{path}: not a readable validation file ({exc})") from None
+    except (KeyError, TypeError, ValueError):
+        raise QuaddqnError(
+            f"{path}: {', '.join(keys)}: missing or not numbers; not a quaddqn validation file"
+        ) from None
+    return columns if rows else None
+
+
 def rolling_mean(values: np.ndarray, window: int) -> np.ndarray:
     """Mean of the last ``window`` values at each point (fewer at the start)."""
     cumulative = np.cumsum(np.insert(values.astype(np.float64), 0, 0.0))
@@ -61,12 +82,16 @@ def rolling_mean(values: np.ndarray, window: int) -> np.ndarray:
     return (cumulative[idx] - cumulative[lo]) / (idx - lo)
 
 
-def _figure(x, series, ylabel, title, out: Path, window: int) -> Path:
+def _figure(x, series, ylabel, title, out: Path, window: int, points=()) -> Path:
+    """Rolling means of ``series`` (label, values, draw the raw values too) against episode ``x``,
+    and ``points`` (label, episodes, values) as markers."""
     fig, ax = plt.subplots(figsize=(6.4, 3.6))
     for label, values, raw in series:
         if raw:
             ax.plot(x, values, lw=0.6, alpha=0.35)
         ax.plot(x, rolling_mean(values, window), lw=1.8, label=f"{label} (mean of {window})")
+    for label, at, values in points:
+        ax.plot(at, values, "o--", ms=3.5, lw=0.8, label=label)
     ax.set_xlabel("episode")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -85,6 +110,13 @@ def plot_run(run_dir: Path, out_dir: Path | None = None, window: int = 50) -> li
     window = max(1, min(window, len(m["episode"])))
     x = m["episode"]
     name = run_dir.name
+    validation = read_validation(run_dir / "validation.csv")
+    checks = []
+    if validation is not None:
+        checks = [
+            ("validation success (greedy)", validation["episode"], validation["success_rate"]),
+            ("validation collision", validation["episode"], validation["collision_rate"]),
+        ]
     return [
         _figure(
             x,
@@ -109,6 +141,7 @@ def plot_run(run_dir: Path, out_dir: Path | None = None, window: int = 50) -> li
             f"Success and collision ({name})",
             out_dir / "success.png",
             window,
+            checks,
         ),
         _figure(
             x,

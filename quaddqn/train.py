@@ -651,13 +651,15 @@ class Trainer:
         if writer is not None:
             for key in ("success_rate", "collision_rate", "mean_return"):
                 writer.add_scalar(f"validation/{key}", summary[key], self.global_step)
+        elapsed = time.perf_counter() - started
+        self.wall_s += elapsed  # validation is part of what a run costs
         logger.info(
             "validation at episode %d: success %.1f%%, collisions %.1f%%%s (%.1f s)",
             self.episodes,
             100 * summary["success_rate"],
             100 * summary["collision_rate"],
             ", best so far" if best else "",
-            time.perf_counter() - started,
+            elapsed,
         )
         return summary
 

@@ -422,3 +422,24 @@ def test_the_trainer_keeps_torch_on_the_threads_it_asked_for(tmp_path):
         [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
     )
     assert out.stdout.strip().splitlines()[-1] == "1"
+
+
+def test_plot_draws_validations_and_refuses_a_broken_validation_file(tmp_path):
+    from quaddqn.plots import read_validation
+    from quaddqn.train import METRIC_COLUMNS
+
+    rows = [",".join(str(e) if c == "episode" else "1" for c in METRIC_COLUMNS) for e in (0, 1)]
+    (tmp_path / "metrics.csv").write_text("\n".join([",".join(METRIC_COLUMNS), *rows]) + "\n")
+    (tmp_path / "validation.csv").write_text(
+        "episode,global_step,success_rate,collision_rate\n1,30,0.5,0.25\n"
+    )
+    np.testing.assert_array_equal(
+        read_validation(tmp_path / "validation.csv")["success_rate"], [0.5]
+    )
+    result = CliRunner().invoke(main, ["plot", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "plots" / "success.png").stat().st_size > 1000
+    (tmp_path / "validation.csv").write_text("episode,success_rate\n1,abc\n")
+    result = CliRunner().invoke(main, ["plot", str(tmp_path)])
+    assert result.exit_code == 2, result.output
+    assert len(result.output.strip().splitlines()) == 1 and "validation.csv" in result.output
