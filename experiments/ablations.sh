@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # Ablations on zone D: the Wobbles protocol (experiments/wobbles.sh) with one change layered over
-# every phase's config: plain DQN target, dueling head, no goal input, a 4-frame stack.
-#   SEEDS="0 1 2" ROOT=runs/ablations experiments/ablations.sh [dqn dueling nogoal stack4]
+# every phase's config: plain DQN target, dueling head, no goal input, one frame instead of 4.
+#   SEEDS="0 1 2" ROOT=runs/ablations experiments/ablations.sh [dqn dueling nogoal stack1]
 # Each run lands in ROOT/NAME-seedS; summarise with
 #   python experiments/summarise.py ROOT/dqn-seed* --eval D
 set -euo pipefail
 HERE=$(cd "$(dirname "$0")" && pwd)
 ROOT=${ROOT:-runs/ablations}
 NAMES=("$@")
-[ ${#NAMES[@]} -gt 0 ] || NAMES=(dqn dueling nogoal stack4)
+[ ${#NAMES[@]} -gt 0 ] || NAMES=(dqn dueling nogoal stack1)
 for name in "${NAMES[@]}"; do
   for seed in ${SEEDS:-0}; do
     SEED=$seed OUT="$ROOT/$name-seed$seed" EXTRA="$HERE/configs/ablate_$name.toml" \

@@ -1,11 +1,12 @@
 """Stable-Baselines3's DQN through the Wobbles protocol, with quaddqn's network, env and budget.
 
-The same phases as ``experiments/wobbles.sh`` (zones A and B for 600 episodes, then zone D for
-400 from that network), the same settings (the layered configs of ``experiments/configs``, mapped
-by :func:`quaddqn.sb3.make_dqn`), 4 envs in SB3's ``DummyVecEnv``. As with ``quaddqn train
---init``, the zone D phase is a new learner with the pretrained weights in both networks, an
-empty replay memory, and epsilon from 0.3. Evaluated like ``quaddqn eval`` (the same held-out
-episodes, greedy)::
+The same phases as ``experiments/wobbles.sh`` (zones A and B for 300 episodes, then zone D for
+700 from that network), the same settings (the ``[env]`` and ``[dqn]`` tables of the configs in
+``experiments/configs``, the learner's mapped by :func:`quaddqn.sb3.make_dqn`), 4 envs in SB3's
+``DummyVecEnv``. As with ``quaddqn train --init``, the zone D phase is a new learner with the
+pretrained weights in both networks, an empty replay memory, and epsilon from 0.3. Evaluated
+like ``quaddqn eval`` (the same held-out episodes, greedy), the last network (SB3 keeps no
+validation-picked one)::
 
     .venv/bin/python experiments/sb3_wobbles.py --seed 0 --out runs/sb3-seed0
 
@@ -42,6 +43,11 @@ def dqn_config(name: str, seed: int) -> DQNConfig:
     return DQNConfig.from_dict({**data, "seed": seed}, source=f"{name}.toml")
 
 
+def env_table(name: str) -> dict:
+    """The ``[env]`` table of ``configs/NAME.toml`` (keyword arguments of the env)."""
+    return read_toml(CONFIGS / f"{name}.toml").get("env", {})
+
+
 def phase(model, zone: str, episodes: int) -> dict:
     """Train ``model`` on its env for ``episodes`` episodes summed over its envs."""
     begin = time.perf_counter()
@@ -58,8 +64,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--pre-episodes", type=int, default=600)
-    parser.add_argument("--d-episodes", type=int, default=400)
+    parser.add_argument("--pre-episodes", type=int, default=300)
+    parser.add_argument("--d-episodes", type=int, default=700)
     parser.add_argument("--eval-episodes", type=int, default=200)
     parser.add_argument("--n-envs", type=int, default=4)
     args = parser.parse_args()
@@ -68,7 +74,7 @@ def main() -> int:
 
     def new_model(name: str, zone: str, seed: int):
         config = dqn_config(name, args.seed)
-        kwargs = {"arena": "wobbles", "zone": zone}
+        kwargs = {**env_table(name), "arena": "wobbles", "zone": zone}
         env = make_vec_env(QuadNavEnv, n_envs=args.n_envs, seed=seed, env_kwargs=kwargs)
         return make_dqn(env, config, seed), config
 
@@ -82,7 +88,9 @@ def main() -> int:
     main_model.save(args.out / "sb3_D.zip")
 
     rows = run_episodes(
-        NavConfig(arena="wobbles", zone="D"), greedy_policy(main_model), args.eval_episodes
+        NavConfig(**{**env_table("wobbles_D"), "arena": "wobbles", "zone": "D"}),
+        greedy_policy(main_model),
+        args.eval_episodes,
     )
     evaluation = {**summarise(rows), "rows": rows}
     (args.out / "eval_D.json").write_text(json.dumps(evaluation, indent=2) + "\n")

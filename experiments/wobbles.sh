@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The paper's Wobbles protocol (section VII.B): pretrain on zones A and B (a zone per episode),
-# then train on zone D from that network, 1,000 episodes in all; optionally the final phase, a
+# then train on zone D from that network, 1,000 episodes in all (300 + 700; the configs give the
+# network a stack of 4 depth frames); optionally the final phase, a
 # random zone per episode. Evaluates on 200 held-out episodes (evaluation seeds are never training
 # seeds) per zone, beside the reactive baseline. One training seed per call:
 #   SEED=0 OUT=runs/wobbles-seed0 experiments/wobbles.sh
 # Options (environment variables):
-#   PRE_EPISODES (600), D_EPISODES (400), FINAL_EPISODES (0: no random-zone phase)
+#   PRE_EPISODES (300), D_EPISODES (700), FINAL_EPISODES (0: no random-zone phase)
 #   EXTRA: a TOML file layered over every phase's config (the ablations use it)
 #   EVAL_EPISODES (200), QUADDQN (the command, default quaddqn)
 set -euo pipefail
@@ -13,8 +14,8 @@ HERE=$(cd "$(dirname "$0")" && pwd)
 SEED=${SEED:-0}
 OUT=${OUT:-runs/wobbles-seed$SEED}
 Q=${QUADDQN:-quaddqn}
-PRE=${PRE_EPISODES:-600}
-MAIN=${D_EPISODES:-400}
+PRE=${PRE_EPISODES:-300}
+MAIN=${D_EPISODES:-700}
 FINAL=${FINAL_EPISODES:-0}
 N=${EVAL_EPISODES:-200}
 EXTRA_ARGS=()
