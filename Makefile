@@ -32,15 +32,14 @@ format: $(STAMP)
 
 # The main job on a built-in default: a short training on Wobbles zone A, then its evaluation
 # beside the reactive baseline, a replay and the paper's figures, all under runs/demo/. It
-# evaluates the last network: best.pt, picked by the training success rate under exploration,
-# scored 40% where latest.pt scored 92% in a fresh-clone run (README, Results).
+# evaluates best.pt, the network that training's greedy validation episodes picked.
 DEMO := runs/demo
 demo: $(STAMP)
 	rm -rf $(DEMO)/train
 	$(BIN)/quaddqn train --arena wobbles --zone A --episodes $(DEMO_EPISODES) --run-dir $(DEMO)/train
-	$(BIN)/quaddqn eval $(DEMO)/train/latest.pt --episodes 50 --json $(DEMO)/eval.json
+	$(BIN)/quaddqn eval $(DEMO)/train/best.pt --episodes 50 --json $(DEMO)/eval.json
 	$(BIN)/quaddqn eval --policy reactive --arena wobbles --zone A --episodes 50 --json $(DEMO)/reactive.json
-	$(BIN)/quaddqn replay $(DEMO)/train/latest.pt --out $(DEMO)/episode.gif
+	$(BIN)/quaddqn replay $(DEMO)/train/best.pt --out $(DEMO)/episode.gif
 	$(BIN)/quaddqn plot $(DEMO)/train --out $(DEMO)/plots
 	$(BIN)/quaddqn arena show wobbles --out $(DEMO)/wobbles.png
 
