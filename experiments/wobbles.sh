@@ -7,6 +7,7 @@
 #   SEED=0 OUT=runs/wobbles-seed0 experiments/wobbles.sh
 # Options (environment variables):
 #   PRE_EPISODES (300), D_EPISODES (700), FINAL_EPISODES (0: no random-zone phase)
+#   ONLY_FINAL=1: run the final phase alone, from the zone D network already in OUT/D
 #   EXTRA: a TOML file layered over every phase's config (the ablations use it)
 #   EVAL_EPISODES (200), QUADDQN (the command, default quaddqn)
 set -euo pipefail
@@ -21,12 +22,14 @@ N=${EVAL_EPISODES:-200}
 EXTRA_ARGS=()
 if [ -n "${EXTRA:-}" ]; then EXTRA_ARGS=(--config "$EXTRA"); fi
 mkdir -p "$OUT"
-$Q train --arena wobbles --zone A,B --episodes "$PRE" --seed "$SEED" --run-dir "$OUT/AB" \
-  --config "$HERE/configs/wobbles_AB.toml" "${EXTRA_ARGS[@]}" --quiet
-$Q train --arena wobbles --zone D --episodes "$MAIN" --seed "$SEED" --init "$OUT/AB/best.pt" \
-  --run-dir "$OUT/D" --config "$HERE/configs/wobbles_D.toml" "${EXTRA_ARGS[@]}" --quiet
-$Q eval "$OUT/D/best.pt" --zone D --episodes "$N" --json "$OUT/eval_D.json"
-$Q eval "$OUT/D/latest.pt" --zone D --episodes "$N" --json "$OUT/eval_D_latest.json"
+if [ -z "${ONLY_FINAL:-}" ]; then
+  $Q train --arena wobbles --zone A,B --episodes "$PRE" --seed "$SEED" --run-dir "$OUT/AB" \
+    --config "$HERE/configs/wobbles_AB.toml" "${EXTRA_ARGS[@]}" --quiet
+  $Q train --arena wobbles --zone D --episodes "$MAIN" --seed "$SEED" --init "$OUT/AB/best.pt" \
+    --run-dir "$OUT/D" --config "$HERE/configs/wobbles_D.toml" "${EXTRA_ARGS[@]}" --quiet
+  $Q eval "$OUT/D/best.pt" --zone D --episodes "$N" --json "$OUT/eval_D.json"
+  $Q eval "$OUT/D/latest.pt" --zone D --episodes "$N" --json "$OUT/eval_D_latest.json"
+fi
 LAST="$OUT/D"
 if [ "$FINAL" -gt 0 ]; then
   $Q train --arena wobbles --zone all --episodes "$FINAL" --seed "$SEED" --init "$OUT/D/best.pt" \

@@ -16,8 +16,9 @@ A run folder holds:
   end) the greedy network flies the same ``validate_episodes`` episodes, drawn from validation
   seeds that neither training nor ``quaddqn eval`` uses (:mod:`quaddqn.seeds`);
 - ``latest.pt``, ``best.pt`` — policies (network + config) that ``quaddqn eval`` loads alone;
-  ``best.pt`` is the network of the best validation (success rate, then fewer collisions), or
-  with ``validate_every = 0`` of the best rolling training success rate;
+  ``best.pt`` is the network of the best validation (:func:`validation_score`: the weakest
+  zone's success rate first), or with ``validate_every = 0`` of the best rolling training
+  success rate;
 - ``resume.pt`` — everything else ``--resume`` needs: target network, optimizer, replay memory,
   the simulator's state, counters and random states.
 """
@@ -620,14 +621,9 @@ class Trainer:
             reset_seed=validation_seed,
         )
         summary = summarise(rows)
-        if self.env.sim.routes.has_goal(np.arange(run.num_envs)).any():
-            score = (
-                summary["success_rate"]
-                - 1e-3 * summary["collision_rate"]
-                + 1e-6 * summary["mean_return"]
-            )
-        else:  # avoid only: no goal to reach, so the longest survival wins
-            score = summary["mean_return"]
+        score = validation_score(
+            summary, self.env.sim.routes.has_goal(np.arange(run.num_envs)).any()
+        )
         best = score >= self.best_score  # ties go to the later, longer-trained network
         if best:
             self.best_score = score
@@ -728,6 +724,28 @@ class _StopRequest:
     def restore(self) -> None:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+
+
+def validation_score(summary: dict, has_goal: bool = True) -> float:
+    """The number a validation's :func:`~quaddqn.evaluate.summarise` is ranked by (higher wins).
+
+    With goals, in order of precedence: the success rate of the weakest zone (of the only zone
+    if there is one: one network should fly every zone it trains on), the overall success rate,
+    fewer collisions, the mean return; each term's weight keeps it below the smallest step of
+    the terms before it (rates move in steps of 1 / episodes). Avoid only, with no goal to
+    reach: the mean return (the longest survival).
+    """
+    if not has_goal:
+        return float(summary["mean_return"])
+    zones = summary.get("by_zone", {})
+    weakest = min((z["success_rate"] for z in zones.values()), default=summary["success_rate"])
+    overall = summary["success_rate"] if zones else 0.0
+    return float(
+        weakest
+        + 1e-2 * overall
+        - 1e-5 * summary["collision_rate"]
+        + 1e-9 * float(np.clip(summary["mean_return"], -100.0, 100.0))
+    )
 
 
 def set_torch_threads(n: int) -> None:
