@@ -3,7 +3,8 @@
 For each experiment folder (one per seed, as ``experiments/wobbles.sh`` writes them), the
 phases' ``metrics.csv`` are joined in order (``AB`` then ``D``, or ``avoid`` then ``goals``) and
 the rolling success rate (and, dashed, the collision rate) over ``--window`` episodes is drawn
-against the episode count; a vertical line marks where each phase starts::
+against the episode count, with the greedy validations of each phase (``validation.csv``) as
+dots; a vertical line marks where each phase starts::
 
     .venv/bin/python experiments/curves.py runs/wobbles/seed* --phases AB D \\
         --out docs/figures/wobbles_success.png
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from quaddqn.maps import save_figure
-from quaddqn.plots import plt, read_metrics
+from quaddqn.plots import plt, read_metrics, read_validation
 
 
 def rolling(values: np.ndarray, window: int) -> np.ndarray:
@@ -41,11 +42,16 @@ def main() -> int:
     starts: list[int] = []
     for k, folder in enumerate(args.folders):
         success, collision, begin = [], [], []
+        checks_at, checks = [], []
         for phase in args.phases:
             metrics = read_metrics(folder / phase / "metrics.csv")
             begin.append(sum(len(s) for s in success))
             success.append(metrics["success"])
             collision.append(metrics["collision"])
+            validation = read_validation(folder / phase / "validation.csv")
+            if validation is not None:
+                checks_at.append(begin[-1] + validation["episode"])
+                checks.append(validation["success_rate"])
         starts = begin if len(begin) > len(starts) else starts
         color = f"C{k}"
         episodes = np.arange(1, sum(len(s) for s in success) + 1)
@@ -63,6 +69,16 @@ def main() -> int:
             alpha=0.6,
             label=f"{folder.name} collision",
         )
+        if checks:
+            ax.plot(
+                np.concatenate(checks_at),
+                np.concatenate(checks),
+                "o",
+                color=color,
+                ms=3,
+                alpha=0.7,
+                label=f"{folder.name} validation (greedy)",
+            )
     for start, phase in zip(starts, args.phases, strict=True):
         ax.axvline(start, color="grey", linewidth=0.8)
         ax.text(start + 5, 1.02, phase, color="grey", fontsize=9)
