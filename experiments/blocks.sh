@@ -3,7 +3,8 @@
 # per step survived), then goals that vary per episode (one of eight on a 20 m ring) from that
 # network. Evaluates on 200 held-out episodes. One training seed per call:
 #   SEED=0 OUT=runs/blocks-seed0 experiments/blocks.sh
-# Options: AVOID_EPISODES (200), GOAL_EPISODES (800), EVAL_EPISODES (200), QUADDQN.
+# Options: AVOID_EPISODES (200), GOAL_EPISODES (800), EVAL_EPISODES (200), QUADDQN. The configs
+# give the network a stack of 4 depth frames.
 set -euo pipefail
 HERE=$(cd "$(dirname "$0")" && pwd)
 SEED=${SEED:-0}
