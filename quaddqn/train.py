@@ -777,8 +777,15 @@ def _truncate_csv(path: Path, columns: tuple[str, ...], last_episode: int) -> No
     lines = path.read_text().splitlines(keepends=True)
     buffer = io.StringIO()
     buffer.writelines(lines[:1])
-    buffer.writelines(line for line in lines[1:] if int(line.split(",", 1)[0]) <= last_episode)
+    buffer.writelines(line for line in lines[1:] if _row_through(line, columns, last_episode))
     write_text_atomic(path, buffer.getvalue())
+
+
+def _row_through(line: str, columns: tuple[str, ...], last_episode: int) -> bool:
+    """Whether ``line`` is a whole row (a kill mid-write can leave a part of one) whose first
+    column is at most ``last_episode``."""
+    cells = line.rstrip("\r\n").split(",")
+    return len(cells) == len(columns) and cells[0].isdigit() and int(cells[0]) <= last_episode
 
 
 def resume(run_dir: Path, episodes: int | None = None, steps: int | None = None) -> Trainer:

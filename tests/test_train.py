@@ -464,3 +464,13 @@ def test_validation_score_ranks_the_weakest_zone_first_then_success_then_collisi
     assert validation_score(even) > validation_score(lopsided)
     # Avoid only (no goal): the longest survival.
     assert validation_score(summary(0.0, 1.0, 40.0), has_goal=False) == 40.0
+
+
+def test_truncation_drops_a_row_a_kill_left_half_written(tmp_path):
+    from quaddqn.train import VALIDATION_COLUMNS, _truncate_csv
+
+    path = tmp_path / "validation.csv"
+    whole = ",".join(VALIDATION_COLUMNS) + "\n" + "50,900,0.5,0.5,0.0,1.0,10,0.5,1\n"
+    path.write_text(whole + "100,1800,0.7\n" + "4")  # a cut row, then a cut episode number
+    _truncate_csv(path, VALIDATION_COLUMNS, 100)
+    assert path.read_text() == whole
