@@ -1,0 +1,48 @@
+"""The experiment configs (``experiments/configs``) are valid ``--config`` layers, alone and as
+the ablation scripts layer them over the protocol's phases."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from quaddqn.cli import _deep_merge
+from quaddqn.train import TrainConfig, load_config_file
+
+CONFIGS = Path(__file__).resolve().parents[1] / "experiments" / "configs"
+PHASES = ["wobbles_AB", "wobbles_D", "wobbles_all"]
+ABLATIONS = sorted(p.stem for p in CONFIGS.glob("ablate_*.toml"))
+
+
+def layered(*names: str) -> TrainConfig:
+    data = TrainConfig().to_dict()
+    for name in names:
+        data = _deep_merge(data, load_config_file(CONFIGS / f"{name}.toml"))
+    return TrainConfig.from_dict(data, source=" + ".join(names))
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.toml")))
+def test_every_config_is_a_valid_layer(name):
+    config = layered(name)
+    assert config.env.frame_stack == config.dqn.frame_stack  # what training requires
+
+
+@pytest.mark.parametrize("phase", PHASES)
+@pytest.mark.parametrize("ablation", ABLATIONS)
+def test_an_ablation_changes_what_it_names_and_nothing_else(phase, ablation):
+    base, varied = layered(phase), layered(phase, ablation)
+    assert varied.env.frame_stack == varied.dqn.frame_stack
+    before, after = base.to_dict(), varied.to_dict()
+    changed = {
+        (table, key)
+        for table in ("env", "dqn", "run")
+        for key, value in before[table].items()
+        if after[table][key] != value
+    }
+    named = {
+        (table, key)
+        for table, keys in load_config_file(CONFIGS / f"{ablation}.toml").items()
+        for key in keys
+    }
+    assert changed and changed <= named
