@@ -194,6 +194,9 @@ class DQNConfig:
     gradient_steps: int = 1  # gradient steps per round
     target_update_interval: int = 2_000  # env steps between target updates
     tau: float = 1.0  # 1: hard copy; < 1: Polyak averaging at each target update
+    # > 0: the greedy policy (validation, best.pt, latest.pt) is an exponential moving average
+    # of the online weights with this decay per gradient step; 0: the online network itself
+    policy_average: float = 0.0
     eps_start: float = 1.0
     eps_end: float = 0.05
     eps_decay_steps: int = 20_000  # env steps of the linear decay (about 300 early episodes)
@@ -226,6 +229,7 @@ class DQNConfig:
             "gradient_steps": self.gradient_steps >= 1,
             "target_update_interval": self.target_update_interval >= 1,
             "tau": 0.0 < self.tau <= 1.0,
+            "policy_average": 0.0 <= self.policy_average < 1.0,
             "eps_start": 0.0 <= self.eps_start <= 1.0,
             "eps_end": 0.0 <= self.eps_end <= 1.0,
             "eps_decay_steps": self.eps_decay_steps >= 0,
@@ -289,7 +293,9 @@ def _coerce(field: dataclasses.Field, value: Any, source: str) -> Any:
 
 
 class DQNLearner:
-    """Online and target Q-networks with Adam: acting, the Double DQN update, target sync.
+    """Online and target Q-networks with Adam: acting, the Double DQN update, target sync; and,
+    with ``config.policy_average``, the greedy policy's network, a moving average of the online
+    weights (:meth:`policy_state_dict`, :meth:`policy_q_values`).
 
     ``n_actions`` is the env's number of discrete actions; ``goal_dim`` the size of the goal
     vector (used only if ``config.fuse_goal``); ``device`` a torch device string. Networks are
@@ -322,6 +328,7 @@ class DQNLearner:
             net.to(self.device, memory_format=self.memory_format)
         self.target.load_state_dict(self.online.state_dict())
         self.target.requires_grad_(False)
+        self.average = copy.deepcopy(self.target) if cfg.policy_average > 0 else None
         # The fused Adam kernel is several times faster on CPU than the per-tensor loop.
         self.optimizer = torch.optim.Adam(
             self.online.parameters(), lr=cfg.lr, eps=cfg.adam_eps, fused=True
@@ -331,6 +338,9 @@ class DQNLearner:
         # change instead of by autocast at every forward pass (the same numbers).
         self._online_bf16 = Bf16Copy(self.online) if cfg.bf16 else None
         self._target_bf16 = Bf16Copy(self.target) if cfg.bf16 else None
+        self._average_bf16 = (
+            Bf16Copy(self.average) if cfg.bf16 and self.average is not None else None
+        )
         self._compute_dtype = torch.bfloat16 if cfg.bf16 else torch.float32
 
     def _autocast(self) -> torch.autocast:
@@ -359,9 +369,30 @@ class DQNLearner:
     @torch.no_grad()
     def q_values(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """Q-values ``(N, n_actions)`` float32 of a batch of observations (``depth``, ``goal``)."""
+        return self._q_values(self._online_net(), obs)
+
+    @torch.no_grad()
+    def policy_q_values(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Q-values of the greedy policy's network (the average, else the online network)."""
+        if self.average is None:
+            return self.q_values(obs)
+        average = self.average if self._average_bf16 is None else self._average_bf16.module()
+        return self._q_values(average, obs)
+
+    def _q_values(self, network: nn.Module, obs: dict[str, np.ndarray]) -> np.ndarray:
         depth, goal = self._tensors(obs["depth"], obs.get("goal"))
         with self._autocast():
-            return self._online_net()(depth, goal).float().cpu().numpy()
+            return network(depth, goal).float().cpu().numpy()
+
+    def policy_state_dict(self) -> dict[str, torch.Tensor]:
+        """The greedy policy's weights: what ``best.pt`` and ``latest.pt`` hold."""
+        return (self.online if self.average is None else self.average).state_dict()
+
+    @torch.no_grad()
+    def reset_average(self) -> None:
+        """Start the average afresh at the online weights (after loading pretrained ones)."""
+        if self.average is not None:
+            self.average.load_state_dict(self.online.state_dict())
 
     def act(
         self, obs: dict[str, np.ndarray], epsilon: float, rng: np.random.Generator
@@ -417,6 +448,14 @@ class DQNLearner:
         self.optimizer.step()
         if self._online_bf16 is not None:
             self._online_bf16.master_changed()  # Adam's in-place step goes unversioned
+        if self.average is not None:
+            with torch.no_grad():
+                online = list(self.online.parameters())
+                torch._foreach_lerp_(
+                    list(self.average.parameters()), online, 1 - cfg.policy_average
+                )
+            if self._average_bf16 is not None:
+                self._average_bf16.master_changed()
         self.updates += 1
         return {"td_loss": float(loss.detach()), "q_values": float(q.detach().mean())}
 
@@ -447,6 +486,7 @@ class DQNLearner:
             "target": self.target.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "updates": self.updates,
+            **({} if self.average is None else {"average": self.average.state_dict()}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -455,7 +495,9 @@ class DQNLearner:
         self.target.load_state_dict(state["target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.updates = int(state["updates"])
-        for shadow in (self._online_bf16, self._target_bf16):
+        if self.average is not None:
+            self.average.load_state_dict(state["average"])
+        for shadow in (self._online_bf16, self._target_bf16, self._average_bf16):
             if shadow is not None:
                 shadow.master_changed()
 

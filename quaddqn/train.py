@@ -289,6 +289,7 @@ class Trainer:
         if not _finite_weights(self.learner.online):
             raise QuaddqnError(f"{path}: model: holds non-finite weights")
         self.learner.sync_target(1.0)
+        self.learner.reset_average()
         logger.info("initialised the network from %s", path)
 
     def start(self) -> None:
@@ -396,11 +397,11 @@ class Trainer:
 
     # ------------------------------------------------------------ checkpoints
     def policy_payload(self) -> dict:
-        """What ``quaddqn eval`` needs: the online network and the config."""
+        """What ``quaddqn eval`` needs: the greedy policy's network and the config."""
         return {
             "kind": POLICY_KIND,
             "config": self.config.to_dict(),
-            "model": self.learner.online.state_dict(),
+            "model": self.learner.policy_state_dict(),
             "global_step": self.global_step,
             "episodes": self.episodes,
             "seed": self.seed,
@@ -611,7 +612,7 @@ class Trainer:
         learner = self.learner
 
         def greedy(obs: dict[str, np.ndarray]) -> np.ndarray:
-            return learner.q_values(obs).argmax(axis=1).astype(np.int64)
+            return learner.policy_q_values(obs).argmax(axis=1).astype(np.int64)
 
         rows = run_episodes(
             self.config.env,

@@ -367,6 +367,54 @@ def test_state_round_trip_continues_identically(tmp_path):
         assert torch.equal(a, b)
 
 
+@pytest.mark.parametrize("bf16", [False, True])
+def test_policy_average_is_the_moving_average_of_the_online_weights(bf16):
+    frames, batch, _ = _chain_batch()
+    decay = 0.8
+    learner = DQNLearner(2, _small_config(gamma=0.5, bf16=bf16, policy_average=decay))
+    expected = {k: v.double() for k, v in learner.online.state_dict().items()}
+    for _ in range(5):
+        learner.update(batch)
+        for key, online in learner.online.state_dict().items():
+            expected[key] = decay * expected[key] + (1 - decay) * online.double()
+    average = learner.policy_state_dict()
+    for key, value in expected.items():
+        torch.testing.assert_close(average[key].double(), value, rtol=1e-6, atol=1e-7)
+        assert not torch.equal(average[key], learner.online.state_dict()[key])
+    # The policy's Q-values are those of a plain network holding the average weights.
+    reference = QNetwork(2, 1, (84, 84), goal_dim=3, hidden=64)
+    reference.load_state_dict(average)
+    obs = {"depth": frames, "goal": np.zeros((len(frames), 3), np.float32)}
+    with torch.no_grad():
+        want = reference(torch.as_tensor(frames), torch.as_tensor(obs["goal"])).numpy()
+    np.testing.assert_allclose(learner.policy_q_values(obs), want, rtol=0.05, atol=0.02)
+
+
+def test_without_averaging_the_policy_is_the_online_network():
+    learner = DQNLearner(3, _small_config())
+    assert learner.average is None
+    assert learner.policy_state_dict().keys() == learner.online.state_dict().keys()
+    policy, online = learner.policy_state_dict(), learner.online.state_dict()
+    for a, b in zip(policy.values(), online.values(), strict=True):
+        assert a.data_ptr() == b.data_ptr()
+    obs = _obs(4)
+    np.testing.assert_array_equal(learner.policy_q_values(obs), learner.q_values(obs))
+
+
+def test_state_round_trip_keeps_the_average(tmp_path):
+    _, batch, _ = _chain_batch()
+    config = _small_config(gamma=0.5, bf16=False, policy_average=0.5)
+    first = DQNLearner(2, config)
+    first.update(batch)
+    save_checkpoint(tmp_path / "l.pt", {"learner": first.state_dict()})
+    second = DQNLearner(2, DQNConfig.from_dict({**config.to_dict(), "seed": 7}))
+    second.load_state_dict(load_checkpoint(tmp_path / "l.pt")["learner"])
+    first.update(batch), second.update(batch)
+    a_weights, b_weights = first.policy_state_dict(), second.policy_state_dict()
+    for a, b in zip(a_weights.values(), b_weights.values(), strict=True):
+        assert torch.equal(a, b)
+
+
 def _autocast_update(online, target, optimizer, batch, config) -> float:
     """The update as plain bf16 autocast on the float32 networks (the reference)."""
     t = {k: torch.as_tensor(v) for k, v in batch.items()}

@@ -34,10 +34,12 @@ TINY_DQN = DQNConfig(
 )
 
 
-def tiny_config(steps: int, zone: str = "A") -> TrainConfig:
+def tiny_config(steps: int, zone: str = "A", policy_average: float = 0.0) -> TrainConfig:
+    from dataclasses import replace
+
     return TrainConfig(
         env=NavConfig(zone=zone, max_steps=40),
-        dqn=TINY_DQN,
+        dqn=replace(TINY_DQN, policy_average=policy_average),
         run=RunConfig(
             num_envs=2,
             episodes=0,
@@ -57,23 +59,26 @@ def _metrics(path: Path) -> list[dict]:
     return rows
 
 
-def test_resumed_run_matches_an_uninterrupted_one(tmp_path):
-    straight = Trainer(tiny_config(320), tmp_path / "straight", seed=3)
+@pytest.mark.parametrize("average", [0.0, 0.9])
+def test_resumed_run_matches_an_uninterrupted_one(tmp_path, average):
+    straight = Trainer(tiny_config(320, policy_average=average), tmp_path / "straight", seed=3)
     straight.start()
     straight.run(progress=False)
 
-    first = Trainer(tiny_config(160), tmp_path / "split", seed=3)
+    first = Trainer(tiny_config(160, policy_average=average), tmp_path / "split", seed=3)
     first.start()
     first.run(progress=False)
     second = resume(tmp_path / "split", steps=320)
     assert second.global_step == 160
     second.run(progress=False)
 
-    a = straight.learner.online.state_dict()
-    b = second.learner.online.state_dict()
     assert straight.learner.updates == second.learner.updates > 0
-    for key in a:
-        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    for a, b in [
+        (straight.learner.online.state_dict(), second.learner.online.state_dict()),
+        (straight.learner.policy_state_dict(), second.learner.policy_state_dict()),
+    ]:
+        for key in a:
+            torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
     assert _metrics(tmp_path / "straight" / "metrics.csv") == _metrics(
         tmp_path / "split" / "metrics.csv"
     )
@@ -336,16 +341,18 @@ def _with_run(config: TrainConfig, **run) -> TrainConfig:
     return replace(config, run=replace(config.run, **run))
 
 
-def test_validation_picks_best_pt_on_its_own_seeds_and_leaves_training_alone(tmp_path):
+@pytest.mark.parametrize("average", [0.0, 0.9])  # the policy: the online net, its average
+def test_validation_picks_best_pt_on_its_own_seeds_and_leaves_training_alone(tmp_path, average):
     from quaddqn.agent import load_policy
     from quaddqn.evaluate import run_episodes, summarise
     from quaddqn.seeds import validation_seed
 
-    plain = Trainer(_with_run(tiny_config(400), validate_every=0), tmp_path / "plain", seed=5)
+    config = tiny_config(400, policy_average=average)
+    plain = Trainer(_with_run(config, validate_every=0), tmp_path / "plain", seed=5)
     plain.start()
     plain.run(progress=False)
     checked = Trainer(
-        _with_run(tiny_config(400), validate_every=4, validate_episodes=6), tmp_path / "val", seed=5
+        _with_run(config, validate_every=4, validate_episodes=6), tmp_path / "val", seed=5
     )
     checked.start()
     checked.run(progress=False)
@@ -373,6 +380,12 @@ def test_validation_picks_best_pt_on_its_own_seeds_and_leaves_training_alone(tmp
     again = summarise(run_episodes(config, act, 6, num_envs=3, reset_seed=validation_seed))
     assert again["success_rate"] == float(rows[best_row]["success_rate"])
     assert again["collision_rate"] == best["validation"]["collision_rate"]
+    # latest.pt holds the policy: the average of the online weights when averaging is on.
+    latest = load_checkpoint(tmp_path / "val" / "latest.pt")["model"]
+    online = checked.learner.online.state_dict()
+    for key, value in checked.learner.policy_state_dict().items():
+        torch.testing.assert_close(latest[key], value, rtol=0, atol=0)
+        assert torch.equal(latest[key], online[key]) == (average == 0)
 
 
 def test_validation_seeds_lie_apart_from_evaluation_seeds():
