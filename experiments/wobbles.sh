@@ -7,6 +7,7 @@
 #   SEED=0 OUT=runs/wobbles-seed0 experiments/wobbles.sh
 # Options (environment variables):
 #   PRE_EPISODES (300), D_EPISODES (700), FINAL_EPISODES (0: no random-zone phase)
+#   FINAL_ZONES (all): the final phase's zones; a zone named twice is drawn twice as often
 #   ONLY_FINAL=1: run the final phase alone, from the zone D network already in OUT/D
 #   EXTRA: a TOML file layered over every phase's config (the ablations use it)
 #   EVAL_EPISODES (200), QUADDQN (the command, default quaddqn)
@@ -18,6 +19,7 @@ Q=${QUADDQN:-quaddqn}
 PRE=${PRE_EPISODES:-300}
 MAIN=${D_EPISODES:-700}
 FINAL=${FINAL_EPISODES:-0}
+FINAL_ZONES=${FINAL_ZONES:-all}
 N=${EVAL_EPISODES:-200}
 EXTRA_ARGS=()
 if [ -n "${EXTRA:-}" ]; then EXTRA_ARGS=(--config "$EXTRA"); fi
@@ -32,7 +34,7 @@ if [ -z "${ONLY_FINAL:-}" ]; then
 fi
 LAST="$OUT/D"
 if [ "$FINAL" -gt 0 ]; then
-  $Q train --arena wobbles --zone all --episodes "$FINAL" --seed "$SEED" --init "$OUT/D/best.pt" \
+  $Q train --arena wobbles --zone "$FINAL_ZONES" --episodes "$FINAL" --seed "$SEED" --init "$OUT/D/best.pt" \
     --run-dir "$OUT/all" --config "$HERE/configs/wobbles_all.toml" "${EXTRA_ARGS[@]}" --quiet
   LAST="$OUT/all"
   for zone in A B C D; do
