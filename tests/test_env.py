@@ -151,6 +151,13 @@ def test_zone_all_draws_zones_per_episode():
     assert zones == {"A", "B", "C", "D"}
 
 
+def test_a_zone_named_twice_is_drawn_twice_as_often():
+    env = QuadNavEnv(zone="A,C,C")
+    zones = [env.reset(seed=s)[1]["zone"] for s in range(300)]
+    share = zones.count("C") / len(zones)  # 2/3; binomial sd 0.027 over 300 episodes
+    assert set(zones) == {"A", "C"} and abs(share - 2 / 3) < 0.1
+
+
 def test_encodings_decode_back_to_metres():
     depth = {}
     for encoding in ("uint8", "uint8_inverse", "metres", "inverse"):
