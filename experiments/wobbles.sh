@@ -6,7 +6,8 @@
 # seeds) per zone, beside the reactive baseline. One training seed per call:
 #   SEED=0 OUT=runs/wobbles-seed0 experiments/wobbles.sh
 # Options (environment variables):
-#   PRE_EPISODES (300), D_EPISODES (700), FINAL_EPISODES (0: no random-zone phase)
+#   PRE_EPISODES (300), D_EPISODES (700), FINAL_EPISODES (0: no random-zone phase; the
+#   protocol runs 600)
 #   FINAL_ZONES (all): the final phase's zones; a zone named twice is drawn twice as often
 #   ONLY_FINAL=1: run the final phase alone, from the zone D network already in OUT/D
 #   EXTRA: a TOML file layered over every phase's config (the ablations use it)

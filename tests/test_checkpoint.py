@@ -171,7 +171,7 @@ def test_the_shipped_checkpoint_evaluates_on_a_fresh_clone():
     from quaddqn.agent import load_policy
     from quaddqn.evaluate import run_episodes
 
-    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "wobbles-seed0.pt"
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "wobbles-seed1.pt"
     config, act = load_policy(shipped, zone="D")
     assert config.arena == "wobbles" and config.zone == "D"
     rows = run_episodes(config, act, 2, seed=0, num_envs=2)
