@@ -89,6 +89,16 @@ _zone_option = click.option(
 )
 
 
+def _match_frame_stack(data: dict, user: dict) -> None:
+    """The env stacks the frames the network reads: a frame stack the config files give in only
+    one of ``[env]`` and ``[dqn]`` is set in the other too (given in both, they must agree)."""
+    given = {t: user.get(t, {}).get("frame_stack") for t in ("env", "dqn")}
+    if given["env"] is not None and given["dqn"] is None:
+        data["dqn"]["frame_stack"] = given["env"]
+    elif given["dqn"] is not None and given["env"] is None:
+        data["env"]["frame_stack"] = given["dqn"]
+
+
 def _deep_merge(base: dict, extra: dict) -> dict:
     out = dict(base)
     for key, value in extra.items():
@@ -205,6 +215,7 @@ def train(
             training.TrainConfig.from_dict(_deep_merge(data, layer), source=config_file.name)
             user = _deep_merge(user, layer)
         data = _deep_merge(data, user)
+        _match_frame_stack(data, user)
         if init_ckpt is not None and "eps_start" not in user.get("dqn", {}):
             # A pretrained network explores from a lower epsilon: restarting at 1 throws away
             # what pretraining learned (measured on zone D after A,B: 90% vs 6% success in

@@ -282,6 +282,24 @@ def test_plot_refuses_a_broken_metrics_file_in_one_line(tmp_path, content):
     assert "metrics.csv" in result.output
 
 
+@pytest.mark.parametrize("table", ["env", "dqn"])
+def test_a_frame_stack_given_in_one_table_is_set_in_both(tmp_path, table):
+    import tomllib
+
+    config = tmp_path / "stack.toml"
+    config.write_text(f"[{table}]\nframe_stack = 3\n")
+    run = tmp_path / "run"
+    args = ["train", "--zone", "A", "--steps", "4", "--num-envs", "1", "--quiet"]
+    result = CliRunner().invoke(main, [*args, "--config", str(config), "--run-dir", str(run)])
+    assert result.exit_code == 0, result.output
+    resolved = tomllib.loads((run / "config.toml").read_text())
+    assert resolved["env"]["frame_stack"] == resolved["dqn"]["frame_stack"] == 3
+    clash = tmp_path / "clash.toml"
+    clash.write_text("[env]\nframe_stack = 3\n[dqn]\nframe_stack = 2\n")
+    result = CliRunner().invoke(main, [*args, "--config", str(clash), "--run-dir", str(run / "x")])
+    assert result.exit_code == 2 and "frame_stack" in result.output
+
+
 def test_init_starts_from_the_checkpoint_and_explores_from_a_lower_epsilon(tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text(
