@@ -4,7 +4,9 @@ Training resets its drones with seeds below :data:`EVAL_SEED_BASE` (and draws la
 its own generator). ``quaddqn eval --seed s`` flies episode ``j`` from :func:`eval_seed`
 ``(s, j)``; the validation that picks ``best.pt`` during training flies episode ``j`` from
 :func:`validation_seed` ``(j)``, above every evaluation seed. So ``best.pt`` is never chosen on
-the episodes it is then evaluated on.
+the episodes it is then evaluated on. The confirmation of the best few validated networks
+(:mod:`quaddqn.selection`) flies episode ``j`` from :func:`confirmation_seed` ``(j)``, a second
+set above the validation seeds.
 """
 
 from __future__ import annotations
@@ -25,3 +27,12 @@ def eval_seed(seed: int, episode: int) -> int:
 def validation_seed(episode: int) -> int:
     """The reset seed of validation episode ``episode`` (the same set for every validation)."""
     return VALIDATION_SEED_BASE + episode
+
+
+#: Validation episodes per set: the confirmation set starts this far above the validation set.
+VALIDATION_SET_SIZE = 10_000_000
+
+
+def confirmation_seed(episode: int) -> int:
+    """The reset seed of confirmation episode ``episode`` (a set apart from validation's)."""
+    return VALIDATION_SEED_BASE + VALIDATION_SET_SIZE + episode

@@ -15,10 +15,12 @@ A run folder holds:
 - ``validation.csv`` — one row per validation: every ``validate_every`` episodes (and at the
   end) the greedy network flies the same ``validate_episodes`` episodes, drawn from validation
   seeds that neither training nor ``quaddqn eval`` uses (:mod:`quaddqn.seeds`);
+  with several zones, a column ``success_<zone>`` each (:mod:`quaddqn.selection`);
 - ``latest.pt``, ``best.pt`` — policies (network + config) that ``quaddqn eval`` loads alone;
   ``best.pt`` is the network of the best validation (:func:`validation_score`: the weakest
-  zone's success rate first), or with ``validate_every = 0`` of the best rolling training
-  success rate;
+  zone's success rate first), or with ``confirm_top = K`` the best of the K best-validated
+  networks over a second set of episodes too (``candidates/``, ``confirmation.csv``), or with
+  ``validate_every = 0`` of the best rolling training success rate;
 - ``resume.pt`` — everything else ``--resume`` needs: target network, optimizer, replay memory,
   the simulator's state, counters and random states.
 """
@@ -46,7 +48,7 @@ except ImportError:  # not POSIX: run folders go unlocked
     fcntl = None
 
 from quaddqn import config as configs
-from quaddqn.agent import POLICY_KIND
+from quaddqn.agent import POLICY_KIND, load_policy
 from quaddqn.checkpoint import (
     first_line,
     load_checkpoint,
@@ -60,10 +62,17 @@ from quaddqn.checkpoint import (
 from quaddqn.dqn import DQNConfig, DQNLearner
 from quaddqn.env import NavConfig, NavVectorEnv
 from quaddqn.errors import QuaddqnError
-from quaddqn.evaluate import run_episodes, summarise
+from quaddqn.evaluate import summarise
 from quaddqn.memory import ReplayMemory, bytes_needed
 from quaddqn.schedules import crossings, linear_epsilon
-from quaddqn.seeds import validation_seed
+from quaddqn.seeds import VALIDATION_SET_SIZE, confirmation_seed, validation_seed
+from quaddqn.selection import (
+    Candidates,
+    fly_validation,
+    plain_numbers,
+    validation_score,
+    zone_success,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -112,7 +121,10 @@ class RunConfig:
     checkpoint_interval: int = 20_000  # env steps between latest.pt/resume.pt writes
     validate_every: int = 50  # training episodes between validations (0: none; best.pt then
     # by the rolling training success rate of the last best_window episodes)
-    validate_episodes: int = 50  # greedy episodes of a validation (the same seeds every time)
+    validate_episodes: int = 50  # greedy episodes of a validation (the same seeds every time,
+    # split evenly over the zones)
+    confirm_top: int = 0  # at the end, re-fly the K best-validated networks on as many fresh
+    # episodes; best.pt: the best over both sets (0: best.pt is the best validation)
     best_window: int = 50
     device: str = "cpu"
     threads: int = 1  # torch intra-op threads (1 is fastest on 2 cores: env and learner
@@ -131,8 +143,17 @@ class RunConfig:
         for key in ("validate_every", "best_window"):
             if getattr(self, key) < 0:
                 raise QuaddqnError(f"run config: {key}: must be >= 0, got {getattr(self, key)}")
-        if self.validate_every > 0 and self.validate_episodes < 1:
-            raise QuaddqnError("run config: validate_episodes: must be >= 1")
+        if self.validate_every > 0 and not 1 <= self.validate_episodes < VALIDATION_SET_SIZE:
+            raise QuaddqnError(
+                f"run config: validate_episodes: must be in [1, {VALIDATION_SET_SIZE}), "
+                f"got {self.validate_episodes}"
+            )
+        if self.confirm_top < 0:
+            raise QuaddqnError(f"run config: confirm_top: must be >= 0, got {self.confirm_top}")
+        if self.confirm_top > 0 and self.validate_every == 0:
+            raise QuaddqnError(
+                "run config: confirm_top: confirms validated networks; set validate_every > 0"
+            )
 
 
 @dataclass(frozen=True)
@@ -268,6 +289,9 @@ class Trainer:
         self.episodes = 0
         self.best_score = -math.inf
         self.validated_at = -1  # the episode count of the last validation
+        self.confirmed_at = -1  # ... and of the last confirmation
+        self.zone_names = list(self.env.sim.zone_names)
+        self.candidates = Candidates(self.run_dir / "candidates", cfg.run.confirm_top)
         self.recent_success: deque[float] = deque(maxlen=cfg.run.best_window)
         self.recent_return: deque[float] = deque(maxlen=cfg.run.best_window)
         self.stats = _EpisodeStats(cfg.run.num_envs)
@@ -303,7 +327,8 @@ class Trainer:
         self.lock()
         save_config(self.config, self.run_dir / "config.toml")
         write_text_atomic(self.run_dir / "metrics.csv", ",".join(METRIC_COLUMNS) + "\n")
-        write_text_atomic(self.run_dir / "validation.csv", ",".join(VALIDATION_COLUMNS) + "\n")
+        columns = (*VALIDATION_COLUMNS, *zone_success({}, self.zone_names))
+        write_text_atomic(self.run_dir / "validation.csv", ",".join(columns) + "\n")
         self.obs, _ = self.env.reset(seed=self.seed * 1000)
         self.memory.start(self.obs["depth"], self.obs["goal"])
 
@@ -422,8 +447,10 @@ class Trainer:
                 "episodes": self.episodes,
                 "best_score": self.best_score,
                 "validated_at": self.validated_at,
+                "confirmed_at": self.confirmed_at,
                 "wall_s": self.wall_s,
             },
+            "candidates": self.candidates.state_dict(),
             "recent_success": list(self.recent_success),
             "recent_return": list(self.recent_return),
             "stats": self.stats.values.copy(),
@@ -462,7 +489,9 @@ class Trainer:
             raise QuaddqnError(f"{self.run_dir / 'resume.pt'}: learner: non-finite weights")
         # metrics.csv numbers episodes from 0; validation.csv by the episodes finished before it.
         _truncate_csv(self.run_dir / "metrics.csv", METRIC_COLUMNS, self.episodes - 1)
-        _truncate_csv(self.run_dir / "validation.csv", VALIDATION_COLUMNS, self.episodes)
+        path = self.run_dir / "validation.csv"
+        columns = _csv_header(path) or (*VALIDATION_COLUMNS, *zone_success({}, self.zone_names))
+        _truncate_csv(path, columns, self.episodes)
 
     def _load(self, payload: dict) -> None:
         self.learner.load_state_dict(payload["learner"])
@@ -474,6 +503,8 @@ class Trainer:
         self.episodes = int(counters["episodes"])
         self.best_score = float(counters["best_score"])
         self.validated_at = int(counters.get("validated_at", -1))
+        self.confirmed_at = int(counters.get("confirmed_at", -1))
+        self.candidates.load_state_dict(payload.get("candidates", []))
         self.wall_s = float(counters["wall_s"])
         self.recent_success.extend(payload["recent_success"])
         self.recent_return.extend(payload["recent_return"])
@@ -579,6 +610,8 @@ class Trainer:
                 and self.validated_at != self.episodes
             ):
                 self.validate(writer)  # the last network is a candidate for best.pt too
+            if self.done() and self.candidates.keep > 0 and self.confirmed_at != self.episodes:
+                self.confirm()
         finally:
             writer.flush()
             writer.close()
@@ -614,23 +647,18 @@ class Trainer:
         def greedy(obs: dict[str, np.ndarray]) -> np.ndarray:
             return learner.policy_q_values(obs).argmax(axis=1).astype(np.int64)
 
-        rows = run_episodes(
-            self.config.env,
-            greedy,
-            run.validate_episodes,
-            num_envs=min(8, run.validate_episodes),
-            reset_seed=validation_seed,
+        rows = fly_validation(
+            self.config.env, self.zone_names, greedy, run.validate_episodes, validation_seed
         )
         summary = summarise(rows)
-        score = validation_score(
-            summary, self.env.sim.routes.has_goal(np.arange(run.num_envs)).any()
-        )
+        score = validation_score(summary, self._has_goal())
         best = score >= self.best_score  # ties go to the later, longer-trained network
+        self._check_finite()
+        payload = {**self.policy_payload(), "score": score, "validation": plain_numbers(summary)}
         if best:
             self.best_score = score
-            self._check_finite()
-            payload = {**self.policy_payload(), "score": score, "validation": _plain(summary)}
             save_checkpoint(self.run_dir / "best.pt", payload)
+        self.candidates.offer(self.episodes, score, payload, rows)
         self.validated_at = self.episodes
         row = {
             "episode": self.episodes,
@@ -638,11 +666,13 @@ class Trainer:
             **{k: summary[k] for k in VALIDATION_COLUMNS[2:7]},
             "score": score,
             "best": int(best),
+            **zone_success(summary, self.zone_names),
         }
         path = self.run_dir / "validation.csv"
+        columns = _csv_header(path) or VALIDATION_COLUMNS  # an older run's file: its own header
         try:
             with open(path, "a", newline="") as out:
-                csv.DictWriter(out, fieldnames=VALIDATION_COLUMNS).writerow(row)
+                csv.DictWriter(out, fieldnames=columns, extrasaction="ignore").writerow(row)
         except OSError as exc:
             raise QuaddqnError(f"{path}: cannot write: {exc.strerror}") from None
         if writer is not None:
@@ -659,6 +689,38 @@ class Trainer:
             elapsed,
         )
         return summary
+
+    def _has_goal(self) -> bool:
+        return bool(self.env.sim.routes.has_goal(np.arange(self.config.run.num_envs)).any())
+
+    def confirm(self) -> None:
+        """Re-fly the kept candidates on the confirmation episodes; ``best.pt`` becomes the one
+        that scores best over its validation and confirmation episodes together, and
+        ``confirmation.csv`` lists them all (see :mod:`quaddqn.selection`)."""
+        started = time.perf_counter()
+        episodes = self.config.run.validate_episodes
+
+        def fly(path: Path) -> list[dict]:
+            config, act = load_policy(path)
+            return fly_validation(config, self.zone_names, act, episodes, confirmation_seed)
+
+        best, table = self.candidates.confirm(fly, self._has_goal(), self.zone_names)
+        if best is not None:
+            write_text_atomic(self.run_dir / "confirmation.csv", table)
+            save_checkpoint(self.run_dir / "best.pt", best)
+        self.confirmed_at = self.episodes
+        elapsed = time.perf_counter() - started
+        self.wall_s += elapsed
+        if best is not None:
+            logger.info(
+                "confirmation of %d networks: best.pt is the one of episode %d, success %.1f%% "
+                "over %d episodes (%.1f s)",
+                len(self.candidates.entries),
+                best["episodes"],
+                100 * best["pooled"]["success_rate"],
+                best["pooled"]["episodes"],
+                elapsed,
+            )
 
     def _maybe_best(self) -> None:
         score = self.score()
@@ -727,28 +789,6 @@ class _StopRequest:
             signal.signal(sig, handler)
 
 
-def validation_score(summary: dict, has_goal: bool = True) -> float:
-    """The number a validation's :func:`~quaddqn.evaluate.summarise` is ranked by (higher wins).
-
-    With goals, in order of precedence: the success rate of the weakest zone (of the only zone
-    if there is one: one network should fly every zone it trains on), the overall success rate,
-    fewer collisions, the mean return; each term's weight keeps it below the smallest step of
-    the terms before it (rates move in steps of 1 / episodes). Avoid only, with no goal to
-    reach: the mean return (the longest survival).
-    """
-    if not has_goal:
-        return float(summary["mean_return"])
-    zones = summary.get("by_zone", {})
-    weakest = min((z["success_rate"] for z in zones.values()), default=summary["success_rate"])
-    overall = summary["success_rate"] if zones else 0.0
-    return float(
-        weakest
-        + 1e-2 * overall
-        - 1e-5 * summary["collision_rate"]
-        + 1e-9 * float(np.clip(summary["mean_return"], -100.0, 100.0))
-    )
-
-
 def set_torch_threads(n: int) -> None:
     """Run torch on ``n`` threads, for good. Numba's OpenMP threading layer, when it starts (at
     the first parallel kernel), resets OpenMP's thread count, torch's included, to the number of
@@ -760,13 +800,18 @@ def set_torch_threads(n: int) -> None:
     torch.set_num_threads(n)
 
 
-def _plain(summary: dict) -> dict:
-    """A summary's top-level numbers (a checkpoint holds only plain types)."""
-    return {k: v for k, v in summary.items() if isinstance(v, int | float | type(None))}
-
-
 def _finite_weights(network: torch.nn.Module) -> bool:
     return all(bool(torch.isfinite(p).all()) for p in network.state_dict().values())
+
+
+def _csv_header(path: Path) -> tuple[str, ...] | None:
+    """The column names of a CSV file's first line (``None`` if it has none)."""
+    try:
+        with open(path, newline="") as handle:
+            header = next(csv.reader(handle), None)
+    except OSError:
+        return None
+    return tuple(header) if header else None
 
 
 def _truncate_csv(path: Path, columns: tuple[str, ...], last_episode: int) -> None:

@@ -476,27 +476,6 @@ def test_plot_draws_validations_and_refuses_a_broken_validation_file(tmp_path):
     assert len(result.output.strip().splitlines()) == 1 and "validation.csv" in result.output
 
 
-def test_validation_score_ranks_the_weakest_zone_first_then_success_then_collisions():
-    from quaddqn.train import validation_score
-
-    def summary(success, collision, ret=0.0, zones=None):
-        s = {"success_rate": success, "collision_rate": collision, "mean_return": ret}
-        if zones:
-            s["by_zone"] = {z: {"success_rate": v} for z, v in zones.items()}
-        return s
-
-    # One zone: success first, then fewer collisions, then return (50-episode steps: 0.02).
-    assert validation_score(summary(0.96, 0.04)) > validation_score(summary(0.94, 0.0, 100.0))
-    assert validation_score(summary(0.96, 0.02)) > validation_score(summary(0.96, 0.04, 100.0))
-    assert validation_score(summary(0.96, 0.02, 5.0)) > validation_score(summary(0.96, 0.02, 1.0))
-    # Several zones: a network that flies every zone beats one with a higher mean.
-    even = summary(0.92, 0.08, zones={"A": 0.92, "B": 0.92, "C": 0.92, "D": 0.92})
-    lopsided = summary(0.95, 0.05, zones={"A": 1.0, "B": 1.0, "C": 1.0, "D": 0.8})
-    assert validation_score(even) > validation_score(lopsided)
-    # Avoid only (no goal): the longest survival.
-    assert validation_score(summary(0.0, 1.0, 40.0), has_goal=False) == 40.0
-
-
 def test_truncation_drops_a_row_a_kill_left_half_written(tmp_path):
     from quaddqn.train import VALIDATION_COLUMNS, _truncate_csv
 

@@ -1,0 +1,206 @@
+"""How a run picks ``best.pt``: validation flights, the score they are ranked by, and the
+confirmation of the best few on fresh episodes.
+
+A validation flies the greedy policy over the same ``validate_episodes`` episodes every time
+(:func:`~quaddqn.seeds.validation_seed`), split evenly over the run's distinct zones: a zone
+named twice in ``--zone`` is trained on twice as often but validated as often as any other, since
+the targets are per zone. :func:`validation_score` ranks the weakest zone first.
+
+The best of many noisy validations is optimistic about the network it picks (the winner's
+curse: on the Wobbles final phase, by 4.7 points on the weakest zone against 200 held-out
+episodes a zone). With ``confirm_top = K``, the K best-validated networks are kept as
+``candidates/episode-NNNNNN.pt``; at the end of the run each flies ``validate_episodes`` more
+episodes from :func:`~quaddqn.seeds.confirmation_seed`, and ``best.pt`` becomes the candidate
+whose score over both sets of episodes together is highest (``confirmation.csv`` lists them).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import logging
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from quaddqn.checkpoint import load_checkpoint, save_checkpoint
+from quaddqn.env import NavConfig
+from quaddqn.evaluate import Policy, run_episodes, summarise
+
+logger = logging.getLogger(__name__)
+
+CONFIRMATION_COLUMNS = (
+    "episode",
+    "global_step",
+    "validation_score",
+    "confirmation_score",
+    "score",
+    "success_rate",
+    "collision_rate",
+    "chosen",
+)
+
+
+def fly_validation(
+    config: NavConfig,
+    zones: list[str],
+    policy: Policy,
+    episodes: int,
+    reset_seed: Callable[[int], int],
+) -> list[dict]:
+    """Fly ``episodes`` greedy episodes split evenly over the distinct ``zones`` (the earlier
+    zones take the remainder); episode ``j`` of each zone is reset with ``reset_seed(j)``."""
+    distinct = list(dict.fromkeys(zones))
+    if len(distinct) == 1:
+        return run_episodes(
+            config, policy, episodes, num_envs=min(8, episodes), reset_seed=reset_seed
+        )
+    rows: list[dict] = []
+    for k, zone in enumerate(distinct):
+        share = episodes // len(distinct) + int(k < episodes % len(distinct))
+        if share > 0:
+            rows += run_episodes(
+                replace(config, zone=zone),
+                policy,
+                share,
+                num_envs=min(8, share),
+                reset_seed=reset_seed,
+            )
+    return rows
+
+
+def validation_score(summary: dict, has_goal: bool = True) -> float:
+    """The number a validation's :func:`~quaddqn.evaluate.summarise` is ranked by (higher wins).
+
+    With goals, in order of precedence: the success rate of the weakest zone (of the only zone
+    if there is one: one network should fly every zone it trains on), the overall success rate,
+    fewer collisions, the mean return; each term's weight keeps it below the smallest step of
+    the terms before it (rates move in steps of 1 / episodes). Avoid only, with no goal to
+    reach: the mean return (the longest survival).
+    """
+    if not has_goal:
+        return float(summary["mean_return"])
+    zones = summary.get("by_zone", {})
+    weakest = min((z["success_rate"] for z in zones.values()), default=summary["success_rate"])
+    overall = summary["success_rate"] if zones else 0.0
+    return float(
+        weakest
+        + 1e-2 * overall
+        - 1e-5 * summary["collision_rate"]
+        + 1e-9 * float(np.clip(summary["mean_return"], -100.0, 100.0))
+    )
+
+
+def zone_success(summary: dict, zones: list[str]) -> dict[str, float]:
+    """``success_<zone>`` for each distinct zone of a multi-zone run (empty for one zone)."""
+    distinct = list(dict.fromkeys(zones))
+    if len(distinct) < 2:
+        return {}
+    by_zone = summary.get("by_zone", {})
+    return {
+        f"success_{z}": by_zone[z]["success_rate"] if z in by_zone else float("nan")
+        for z in distinct
+    }
+
+
+class Candidates:
+    """The ``keep`` best-validated policies, as checkpoint files in ``folder`` (ties go to the
+    later network, as for ``best.pt``); a policy that falls out of the top ``keep`` is deleted."""
+
+    def __init__(self, folder: Path, keep: int) -> None:
+        self.folder = Path(folder)
+        self.keep = keep
+        self.entries: list[dict] = []  # {"episode", "score"}, best first
+
+    def path(self, episode: int) -> Path:
+        return self.folder / f"episode-{episode:06d}.pt"
+
+    def offer(self, episode: int, score: float, payload: dict, rows: list[dict]) -> None:
+        """Keep the policy ``payload`` validated at ``episode`` if it ranks in the top ``keep``;
+        ``rows`` (its validation episodes) are saved with it, for the pooled score."""
+        if self.keep < 1:
+            return
+        new = {"episode": episode, "score": score}
+        ranked = sorted(
+            [e for e in self.entries if e["episode"] != episode] + [new],
+            key=lambda e: (e["score"], e["episode"]),
+            reverse=True,
+        )
+        kept, dropped = ranked[: self.keep], ranked[self.keep :]
+        if new in kept:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            save_checkpoint(self.path(episode), {**payload, "validation_rows": rows})
+        for entry in dropped:
+            self.path(entry["episode"]).unlink(missing_ok=True)
+        self.entries = kept
+
+    def state_dict(self) -> list[dict]:
+        return [dict(e) for e in self.entries]
+
+    def load_state_dict(self, entries: list[dict]) -> None:
+        self.entries = [{"episode": int(e["episode"]), "score": float(e["score"])} for e in entries]
+
+    def confirm(
+        self,
+        fly: Callable[[Path], list[dict]],
+        has_goal: bool,
+        zones: list[str],
+    ) -> tuple[dict | None, str]:
+        """Fly each candidate with ``fly(path)`` (its confirmation episodes) and score it over
+        its validation and confirmation episodes together. Returns the winner's ``best.pt``
+        payload (``None`` if no candidate file is left) and the text of ``confirmation.csv``."""
+        results = []
+        for entry in self.entries:
+            path = self.path(entry["episode"])
+            if not path.is_file():
+                logger.warning("%s: candidate missing; left out of the confirmation", path)
+                continue
+            payload = load_checkpoint(path, required=("model", "validation_rows"))
+            validation_rows = list(payload.pop("validation_rows"))
+            fresh = fly(path)
+            pooled = summarise(validation_rows + fresh)
+            confirmation = summarise(fresh)
+            results.append(
+                {
+                    "entry": entry,
+                    "payload": payload,
+                    "pooled": pooled,
+                    "confirmation": confirmation,
+                    "score": validation_score(pooled, has_goal),
+                }
+            )
+        if not results:
+            return None, ""
+        winner = max(results, key=lambda r: (r["score"], r["entry"]["episode"]))
+        zone_columns = list(zone_success(winner["pooled"], zones))
+        out = io.StringIO()
+        table = csv.DictWriter(out, fieldnames=[*CONFIRMATION_COLUMNS, *zone_columns])
+        table.writeheader()
+        for r in sorted(results, key=lambda r: r["entry"]["episode"]):
+            table.writerow(
+                {
+                    "episode": r["entry"]["episode"],
+                    "global_step": r["payload"].get("global_step"),
+                    "validation_score": r["entry"]["score"],
+                    "confirmation_score": validation_score(r["confirmation"], has_goal),
+                    "score": r["score"],
+                    "success_rate": r["pooled"]["success_rate"],
+                    "collision_rate": r["pooled"]["collision_rate"],
+                    "chosen": int(r is winner),
+                    **zone_success(r["pooled"], zones),
+                }
+            )
+        best = {
+            **winner["payload"],
+            "score": winner["score"],
+            "confirmation": plain_numbers(winner["confirmation"]),
+            "pooled": plain_numbers(winner["pooled"]),
+        }
+        return best, out.getvalue()
+
+
+def plain_numbers(summary: dict) -> dict:
+    """A summary's top-level numbers (a checkpoint holds only plain types)."""
+    return {k: v for k, v in summary.items() if isinstance(v, int | float | type(None))}
