@@ -12,7 +12,8 @@ steps summed over the phases, and trainer time (the training loop's own clock, f
 ``wall_s`` of each phase's ``metrics.csv``) summed over the phases. A second table gives the
 paper's smoothness figures per phase: the largest roll in the last 100 episodes and the share of
 sharp turn commands (the largest yaw rates) in the first and the last 100. A third gives, per
-phase, the validation that picked ``best.pt`` (from ``validation.csv``).
+phase, the validation that picked ``best.pt`` (from ``validation.csv``, or the candidate that
+``confirmation.csv`` chose).
 """
 
 from __future__ import annotations
@@ -71,23 +72,41 @@ def smoothness(folder: Path, n: int = 100) -> dict[str, dict]:
 
 def best_picks(folder: Path) -> dict[str, dict]:
     """Per phase with a ``validation.csv``: the validation that picked ``best.pt`` (the last row
-    marked best), and how many validations the phase ran."""
+    marked best) and how many validations the phase ran; where a ``confirmation.csv`` chose
+    among the best few, the chosen one, its numbers over both sets of episodes. ``weakest``: its
+    weakest zone's success (``success_<zone>`` columns; ``None`` with one zone)."""
     out = {}
     for phase in PHASES:
         path = folder / phase / "validation.csv"
         if not path.exists():
             continue
-        with path.open() as handle:
-            rows = list(csv.DictReader(handle))
+        rows = _csv_rows(path)
         picked = [r for r in rows if r["best"] == "1"]
-        if picked:
+        confirmed = _csv_rows(folder / phase / "confirmation.csv")
+        chosen = [r for r in confirmed if r["chosen"] == "1"] or picked
+        if chosen:
+            pick = chosen[-1]
+            zones = [
+                float(v)
+                for k, v in pick.items()
+                if k.startswith("success_") and k != "success_rate" and v
+            ]
             out[phase] = {
-                "episode": int(picked[-1]["episode"]),
-                "success": float(picked[-1]["success_rate"]),
-                "collision": float(picked[-1]["collision_rate"]),
+                "episode": int(pick["episode"]),
+                "success": float(pick["success_rate"]),
+                "collision": float(pick["collision_rate"]),
+                "weakest": min(zones) if zones else None,
                 "validations": len(rows),
+                "confirmed": len(confirmed),
             }
     return out
+
+
+def _csv_rows(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open() as handle:
+        return list(csv.DictReader(handle))
 
 
 def evaluations(folder: Path) -> dict[str, dict]:
@@ -168,14 +187,18 @@ def markdown(summary: dict, names: list[str]) -> str:
     if picks:
         lines += [
             "",
-            "| run | phase | `best.pt` from episode | its validation success / collisions |",
+            "| run | phase | `best.pt` from episode | its validation success / collisions "
+            "| weakest zone |",
         ]
-        lines.append("|---|---|---|---|")
+        lines.append("|---|---|---|---|---|")
         for row, phase, b in picks:
+            how = f"of {b['validations']} validations"
+            if b["confirmed"]:
+                how += f"; confirmed among {b['confirmed']}, numbers over both sets"
+            weakest = "-" if b["weakest"] is None else f"{100 * b['weakest']:.0f}%"
             lines.append(
-                f"| {Path(row['folder']).name} | {phase} | {b['episode']} (of "
-                f"{b['validations']} validations) | {100 * b['success']:.0f}% / "
-                f"{100 * b['collision']:.0f}% |"
+                f"| {Path(row['folder']).name} | {phase} | {b['episode']} ({how}) | "
+                f"{100 * b['success']:.0f}% / {100 * b['collision']:.0f}% | {weakest} |"
             )
     return "\n".join(lines)
 
