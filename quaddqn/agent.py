@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,8 @@ def load_policy(
         env_data["zone"] = zone
     env_config = NavConfig.from_dict(env_data, source=f"{path.name}: config.env")
     dqn_config = DQNConfig.from_dict(config["dqn"], source=f"{path.name}: config.dqn")
+    # The checkpoint's model is the greedy policy already (the average, if training kept one).
+    dqn_config = replace(dqn_config, policy_average=0.0)
     n_actions = len(ACTION_SETS[env_config.action_set].values_deg)
     learner = DQNLearner(n_actions, dqn_config, image_hw=(env_config.height, _width(env_config)))
     try:
