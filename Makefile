@@ -37,8 +37,8 @@ DEMO := runs/demo
 demo: $(STAMP)
 	rm -rf $(DEMO)/train
 	$(BIN)/quaddqn train --arena wobbles --zone A --episodes $(DEMO_EPISODES) --run-dir $(DEMO)/train
-	$(BIN)/quaddqn eval $(DEMO)/train/best.pt --episodes 50 --json $(DEMO)/eval.json
-	$(BIN)/quaddqn eval --policy reactive --arena wobbles --zone A --episodes 50 --json $(DEMO)/reactive.json
+	$(BIN)/quaddqn eval $(DEMO)/train/best.pt --episodes 200 --json $(DEMO)/eval.json
+	$(BIN)/quaddqn eval --policy reactive --arena wobbles --zone A --episodes 200 --json $(DEMO)/reactive.json
 	$(BIN)/quaddqn replay $(DEMO)/train/best.pt --out $(DEMO)/episode.gif
 	$(BIN)/quaddqn plot $(DEMO)/train --out $(DEMO)/plots
 	$(BIN)/quaddqn arena show wobbles --out $(DEMO)/wobbles.png
