@@ -258,6 +258,14 @@ def train(
     if summary["interrupted"]:
         click.echo(f"continue with: quaddqn train --resume {trainer.run_dir}")
         sys.exit(EXIT_INTERRUPTED)
+    best = trainer.run_dir / "best.pt"
+    if best.is_file():
+        from quaddqn.checkpoint import load_checkpoint
+        from quaddqn.selection import describe_pick
+
+        line = describe_pick(load_checkpoint(best))
+        if line is not None:
+            click.echo(line)
 
 
 def _policy_from(

@@ -202,5 +202,25 @@ class Candidates:
 
 
 def plain_numbers(summary: dict) -> dict:
-    """A summary's top-level numbers (a checkpoint holds only plain types)."""
-    return {k: v for k, v in summary.items() if isinstance(v, int | float | type(None))}
+    """A summary's top-level numbers, and ``zone_success`` (zone: success rate) with several
+    zones (a checkpoint holds only plain types)."""
+    out = {k: v for k, v in summary.items() if isinstance(v, int | float | type(None))}
+    if "by_zone" in summary:
+        out["zone_success"] = {z: s["success_rate"] for z, s in summary["by_zone"].items()}
+    return out
+
+
+def describe_pick(payload: dict) -> str | None:
+    """One line on the network a ``best.pt`` payload holds: its episode and the numbers that
+    picked it (``None`` for a pick without a validation: the rolling training success)."""
+    numbers = payload.get("pooled") or payload.get("validation")
+    if not numbers or numbers.get("success_rate") is None:
+        return None
+    how = "confirmation" if "pooled" in payload else "validation"
+    zones = numbers.get("zone_success") or {}
+    by_zone = ", ".join(f"{z} {100 * v:.0f}%" for z, v in zones.items())
+    return (
+        f"best.pt: the network of episode {payload.get('episodes')}; {how} success "
+        f"{100 * numbers['success_rate']:.1f}% over {numbers['episodes']} episodes"
+        + (f" ({by_zone})" if by_zone else "")
+    )

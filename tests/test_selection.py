@@ -14,7 +14,7 @@ from quaddqn.agent import load_policy
 from quaddqn.checkpoint import load_checkpoint, save_checkpoint
 from quaddqn.evaluate import run_episodes, summarise
 from quaddqn.seeds import confirmation_seed, validation_seed
-from quaddqn.selection import validation_score
+from quaddqn.selection import describe_pick, validation_score
 from quaddqn.train import RunConfig, Trainer, resume
 
 
@@ -49,6 +49,7 @@ def test_validation_splits_its_episodes_evenly_over_the_zones(tmp_path):
     row = next(r for r in rows if int(r["episode"]) == best["episodes"])
     for zone in "AB":
         assert float(row[f"success_{zone}"]) == again["by_zone"][zone]["success_rate"]
+        assert best["validation"]["zone_success"][zone] == again["by_zone"][zone]["success_rate"]
     assert float(row["score"]) == pytest.approx(validation_score(again))
 
 
@@ -79,6 +80,8 @@ def test_confirmation_picks_the_best_of_the_top_candidates_over_both_sets(tmp_pa
     best = load_checkpoint(run / "best.pt")
     assert best["episodes"] == int(chosen["episode"]) and best["pooled"]["episodes"] == 8
     assert "validation_rows" not in best
+    line = describe_pick(best)
+    assert f"episode {best['episodes']}; confirmation success" in line and "over 8 episodes" in line
     candidate = load_checkpoint(run / "candidates" / f"episode-{best['episodes']:06d}.pt")
     for key, value in best["model"].items():
         torch.testing.assert_close(candidate["model"][key], value, rtol=0, atol=0)

@@ -141,6 +141,8 @@ def test_train_eval_replay_plot_from_the_cli(tmp_path):
     )
     assert result.exit_code == 0, result.output
     assert "finished:" in result.output
+    picked = load_checkpoint(run / "best.pt")["episodes"]  # the last network's validation
+    assert f"best.pt: the network of episode {picked}; validation success" in result.output
     out_json = tmp_path / "eval.json"
     result = runner.invoke(
         main,
