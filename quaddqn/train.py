@@ -123,8 +123,9 @@ class RunConfig:
     # by the rolling training success rate of the last best_window episodes)
     validate_episodes: int = 50  # greedy episodes of a validation (the same seeds every time,
     # split evenly over the zones)
-    confirm_top: int = 0  # at the end, re-fly the K best-validated networks on as many fresh
+    confirm_top: int = 0  # at the end, re-fly the K best-validated networks on fresh
     # episodes; best.pt: the best over both sets (0: best.pt is the best validation)
+    confirm_episodes: int = 0  # episodes each candidate flies then (0: validate_episodes)
     best_window: int = 50
     device: str = "cpu"
     threads: int = 1  # torch intra-op threads (1 is fastest on 2 cores: env and learner
@@ -148,8 +149,14 @@ class RunConfig:
                 f"run config: validate_episodes: must be in [1, {VALIDATION_SET_SIZE}), "
                 f"got {self.validate_episodes}"
             )
-        if self.confirm_top < 0:
-            raise QuaddqnError(f"run config: confirm_top: must be >= 0, got {self.confirm_top}")
+        for key in ("confirm_top", "confirm_episodes"):
+            if getattr(self, key) < 0:
+                raise QuaddqnError(f"run config: {key}: must be >= 0, got {getattr(self, key)}")
+        if self.confirm_episodes >= VALIDATION_SET_SIZE:
+            raise QuaddqnError(
+                f"run config: confirm_episodes: must be below {VALIDATION_SET_SIZE}, "
+                f"got {self.confirm_episodes}"
+            )
         if self.confirm_top > 0 and self.validate_every == 0:
             raise QuaddqnError(
                 "run config: confirm_top: confirms validated networks; set validate_every > 0"
@@ -698,7 +705,7 @@ class Trainer:
         that scores best over its validation and confirmation episodes together, and
         ``confirmation.csv`` lists them all (see :mod:`quaddqn.selection`)."""
         started = time.perf_counter()
-        episodes = self.config.run.validate_episodes
+        episodes = self.config.run.confirm_episodes or self.config.run.validate_episodes
 
         def fly(path: Path) -> list[dict]:
             config, act = load_policy(path)

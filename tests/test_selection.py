@@ -55,7 +55,8 @@ def test_validation_splits_its_episodes_evenly_over_the_zones(tmp_path):
 
 def test_confirmation_picks_the_best_of_the_top_candidates_over_both_sets(tmp_path):
     run = tmp_path / "run"
-    trainer = Trainer(_episodes("A", 16, validate_episodes=4, confirm_top=2), run, seed=4)
+    config = _episodes("A", 16, validate_episodes=4, confirm_top=2, confirm_episodes=6)
+    trainer = Trainer(config, run, seed=4)
     trainer.start()
     trainer.run(progress=False)
 
@@ -71,17 +72,19 @@ def test_confirmation_picks_the_best_of_the_top_candidates_over_both_sets(tmp_pa
     for r in confirmations:  # an independent re-flight of each candidate, on both seed sets
         config, act = load_policy(run / "candidates" / f"episode-{int(r['episode']):06d}.pt")
         first = run_episodes(config, act, 4, reset_seed=validation_seed)
-        second = run_episodes(config, act, 4, reset_seed=confirmation_seed)
+        second = run_episodes(config, act, 6, reset_seed=confirmation_seed)
         assert float(r["validation_score"]) == validation_score(summarise(first))
         assert float(r["confirmation_score"]) == validation_score(summarise(second))
         assert float(r["score"]) == validation_score(summarise(first + second))
     chosen = max(confirmations, key=lambda r: (float(r["score"]), int(r["episode"])))
     assert int(chosen["chosen"]) == 1
     best = load_checkpoint(run / "best.pt")
-    assert best["episodes"] == int(chosen["episode"]) and best["pooled"]["episodes"] == 8
+    assert best["episodes"] == int(chosen["episode"]) and best["pooled"]["episodes"] == 10
     assert "validation_rows" not in best
     line = describe_pick(best)
-    assert f"episode {best['episodes']}; confirmation success" in line and "over 8 episodes" in line
+    assert (
+        f"episode {best['episodes']}; confirmation success" in line and "over 10 episodes" in line
+    )
     candidate = load_checkpoint(run / "candidates" / f"episode-{best['episodes']:06d}.pt")
     for key, value in best["model"].items():
         torch.testing.assert_close(candidate["model"][key], value, rtol=0, atol=0)
@@ -123,6 +126,7 @@ def test_a_run_stopped_before_its_confirmation_confirms_when_resumed(tmp_path):
     "run, key",
     [
         ({"confirm_top": -1}, "confirm_top"),
+        ({"confirm_episodes": -1}, "confirm_episodes"),
         ({"confirm_top": 2, "validate_every": 0}, "confirm_top"),
         ({"validate_episodes": 10**8}, "validate_episodes"),
     ],
