@@ -93,15 +93,23 @@ def validation_score(summary: dict, has_goal: bool = True) -> float:
     )
 
 
-def zone_success(summary: dict, zones: list[str]) -> dict[str, float]:
-    """``success_<zone>`` for each distinct zone of a multi-zone run (empty for one zone)."""
+def _split_zones(zones: list[str]) -> list[str]:
+    """The distinct zones of a multi-zone run, in order (none for one zone)."""
     distinct = list(dict.fromkeys(zones))
-    if len(distinct) < 2:
-        return {}
+    return distinct if len(distinct) > 1 else []
+
+
+def zone_columns(zones: list[str]) -> list[str]:
+    """``success_<zone>`` for each distinct zone of a multi-zone run (none for one zone)."""
+    return [f"success_{z}" for z in _split_zones(zones)]
+
+
+def zone_success(summary: dict, zones: list[str]) -> dict[str, float]:
+    """The :func:`zone_columns` of a summary: each zone's success rate (NaN if it has none)."""
     by_zone = summary.get("by_zone", {})
     return {
         f"success_{z}": by_zone[z]["success_rate"] if z in by_zone else float("nan")
-        for z in distinct
+        for z in _split_zones(zones)
     }
 
 
@@ -174,9 +182,8 @@ class Candidates:
         if not results:
             return None, ""
         winner = max(results, key=lambda r: (r["score"], r["entry"]["episode"]))
-        zone_columns = list(zone_success(winner["pooled"], zones))
         out = io.StringIO()
-        table = csv.DictWriter(out, fieldnames=[*CONFIRMATION_COLUMNS, *zone_columns])
+        table = csv.DictWriter(out, fieldnames=[*CONFIRMATION_COLUMNS, *zone_columns(zones)])
         table.writeheader()
         for r in sorted(results, key=lambda r: r["entry"]["episode"]):
             table.writerow(

@@ -71,6 +71,7 @@ from quaddqn.selection import (
     fly_validation,
     plain_numbers,
     validation_score,
+    zone_columns,
     zone_success,
 )
 
@@ -334,7 +335,7 @@ class Trainer:
         self.lock()
         save_config(self.config, self.run_dir / "config.toml")
         write_text_atomic(self.run_dir / "metrics.csv", ",".join(METRIC_COLUMNS) + "\n")
-        columns = (*VALIDATION_COLUMNS, *zone_success({}, self.zone_names))
+        columns = self._validation_columns()
         write_text_atomic(self.run_dir / "validation.csv", ",".join(columns) + "\n")
         self.obs, _ = self.env.reset(seed=self.seed * 1000)
         self.memory.start(self.obs["depth"], self.obs["goal"])
@@ -423,7 +424,7 @@ class Trainer:
         """The rolling score that picks ``best.pt``: success rate, or mean return without goals."""
         if len(self.recent_success) < self.recent_success.maxlen:
             return None
-        if not self.env.sim.routes.has_goal(np.arange(self.config.run.num_envs)).any():
+        if not self._has_goal():
             return float(np.mean(self.recent_return))
         return float(np.mean(self.recent_success)) + 1e-6 * float(np.mean(self.recent_return))
 
@@ -497,7 +498,7 @@ class Trainer:
         # metrics.csv numbers episodes from 0; validation.csv by the episodes finished before it.
         _truncate_csv(self.run_dir / "metrics.csv", METRIC_COLUMNS, self.episodes - 1)
         path = self.run_dir / "validation.csv"
-        columns = _csv_header(path) or (*VALIDATION_COLUMNS, *zone_success({}, self.zone_names))
+        columns = _csv_header(path) or self._validation_columns()
         _truncate_csv(path, columns, self.episodes)
 
     def _load(self, payload: dict) -> None:
@@ -696,6 +697,9 @@ class Trainer:
             elapsed,
         )
         return summary
+
+    def _validation_columns(self) -> tuple[str, ...]:
+        return (*VALIDATION_COLUMNS, *zone_columns(self.zone_names))
 
     def _has_goal(self) -> bool:
         return bool(self.env.sim.routes.has_goal(np.arange(self.config.run.num_envs)).any())
