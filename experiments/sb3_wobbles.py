@@ -26,8 +26,7 @@ import torch
 from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 from stable_baselines3.common.env_util import make_vec_env
 
-from quaddqn.cli import _deep_merge
-from quaddqn.config import read_toml
+from quaddqn.config import merge, read_toml
 from quaddqn.dqn import DQNConfig
 from quaddqn.env import NavConfig, QuadNavEnv
 from quaddqn.evaluate import run_episodes, summarise
@@ -39,7 +38,7 @@ STEP_CAP = 10**7  # env steps a phase may take at most; the episode budget ends 
 
 def dqn_config(name: str, seed: int) -> DQNConfig:
     """The ``[dqn]`` table of ``configs/NAME.toml`` over the defaults."""
-    data = _deep_merge(DQNConfig().to_dict(), read_toml(CONFIGS / f"{name}.toml").get("dqn", {}))
+    data = merge(DQNConfig().to_dict(), read_toml(CONFIGS / f"{name}.toml").get("dqn", {}))
     return DQNConfig.from_dict({**data, "seed": seed}, source=f"{name}.toml")
 
 

@@ -12,13 +12,12 @@ from pathlib import Path
 
 import click
 
+from quaddqn import config as configs
 from quaddqn.errors import QuaddqnError
 from quaddqn.seeds import EVAL_SEED_STRIDE, EVAL_SEEDS
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
-#: Epsilon a run started from a pretrained network (``--init``) explores from.
-INIT_EPS_START = 0.3
 
 
 def _usage_error(exc: click.UsageError) -> None:
@@ -89,24 +88,12 @@ _zone_option = click.option(
 )
 
 
-def _match_frame_stack(data: dict, user: dict) -> None:
-    """The env stacks the frames the network reads: a frame stack the config files give in only
-    one of ``[env]`` and ``[dqn]`` is set in the other too (given in both, they must agree)."""
-    given = {t: user.get(t, {}).get("frame_stack") for t in ("env", "dqn")}
-    if given["env"] is not None and given["dqn"] is None:
-        data["dqn"]["frame_stack"] = given["env"]
-    elif given["dqn"] is not None and given["env"] is None:
-        data["env"]["frame_stack"] = given["dqn"]
+def _zone_of(data: dict) -> str:
+    """The zone spec a train config names (the arena's default zone when it names none)."""
+    from quaddqn import arena as arenas
 
-
-def _deep_merge(base: dict, extra: dict) -> dict:
-    out = dict(base)
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _deep_merge(out[key], value)
-        else:
-            out[key] = value
-    return out
+    zone = data["env"].get("zone")
+    return zone if zone is not None else arenas.load(data["env"]["arena"]).default_zone
 
 
 def _device(name: str) -> str:
@@ -164,7 +151,13 @@ def _device(name: str) -> str:
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
     help="Start from this checkpoint's network (pretraining); epsilon then starts at 0.3 "
-    "unless the config sets dqn.eps_start.",
+    "unless the config sets dqn.eps_start. Trains the zone alone.",
+)
+@click.option(
+    "--curriculum/--no-curriculum",
+    default=True,
+    show_default=True,
+    help="Train the zone's curriculum (e.g. wobbles D: zones A and B, then D), or the zone alone.",
 )
 @click.option(
     "--device", type=click.Choice(["auto", "cpu", "cuda"]), default="cpu", show_default=True
@@ -186,15 +179,19 @@ def train(
     config_files,
     resume_dir,
     init_ckpt,
+    curriculum,
     device,
     num_envs,
     quiet,
 ) -> None:
-    """Train a Double DQN agent on an arena zone."""
+    """Train a Double DQN agent on an arena zone (its curriculum, where it has one)."""
     import time
 
+    from quaddqn import arena as arenas
+    from quaddqn import curriculum as curricula
     from quaddqn import train as training
 
+    runner = trainer = None
     if resume_dir is not None:
         given = (arena, zone, init_ckpt, run_dir, num_envs)
         if config_files or any(v is not None for v in given):
@@ -202,63 +199,92 @@ def train(
                 "--resume: continues with the run's own config; give only "
                 "--episodes/--steps to extend its budget"
             )
-        trainer = training.resume(resume_dir, episodes=episodes, steps=steps)
-        click.echo(
-            f"resuming {resume_dir} at episode {trainer.episodes}, step {trainer.global_step}"
-        )
+        if curricula.is_curriculum_dir(resume_dir):
+            if episodes is not None or steps is not None:
+                raise QuaddqnError("--resume: a curriculum run keeps its own phases' budgets")
+            runner = curricula.CurriculumRun.open(resume_dir)
+            done = runner.state["finished"]
+            click.echo(f"resuming {resume_dir}: {done} of {len(runner.phases)} phases finished")
+            if done == len(runner.phases):
+                click.echo(f"nothing left to train; best.pt in {resume_dir}")
+                return
+        else:
+            trainer = training.resume(resume_dir, episodes=episodes, steps=steps)
+            click.echo(
+                f"resuming {resume_dir} at episode {trainer.episodes}, step {trainer.global_step}"
+            )
+            click.echo(trainer.compute.describe())
     else:
         data = training.TrainConfig().to_dict()
         user: dict = {}
+        chosen = None  # a [curriculum] table of the config files
         for config_file in config_files:
             layer = training.load_config_file(config_file)
+            if "curriculum" in layer:
+                chosen = curricula.parse(layer.pop("curriculum"), config_file.name)
             # Each file is checked on its own, so that an error names the file with the bad key.
-            training.TrainConfig.from_dict(_deep_merge(data, layer), source=config_file.name)
-            user = _deep_merge(user, layer)
-        data = _deep_merge(data, user)
-        _match_frame_stack(data, user)
-        if init_ckpt is not None and "eps_start" not in user.get("dqn", {}):
-            # A pretrained network explores from a lower epsilon: restarting at 1 throws away
-            # what pretraining learned (measured on zone D after A,B: 90% vs 6% success in
-            # episodes 200-300).
-            data["dqn"]["eps_start"] = INIT_EPS_START
+            training.TrainConfig.from_dict(configs.merge(data, layer), source=config_file.name)
+            user = configs.merge(user, layer)
+        overrides: dict = {"env": {}, "dqn": {"seed": seed}, "run": {"device": _device(device)}}
         if arena is not None:
-            data["env"]["arena"] = arena
+            overrides["env"]["arena"] = arena
         if zone is not None:
-            data["env"]["zone"] = zone
-        if episodes is not None or steps is not None:
-            data["run"]["episodes"] = episodes or 0
-            data["run"]["steps"] = steps or 0
+            overrides["env"]["zone"] = zone
         if num_envs is not None:
-            data["run"]["num_envs"] = num_envs
-        data["run"]["device"] = _device(device)
-        data["dqn"]["seed"] = seed
+            overrides["run"]["num_envs"] = num_envs
+        data = configs.merge(configs.merge(data, user), overrides)
+        phases = None
+        if curriculum and init_ckpt is None:
+            if chosen is None:
+                chosen = curricula.builtin(arenas.resolve(data["env"]["arena"]), _zone_of(data))
+            if chosen is not None and chosen.enabled:
+                defaults = training.TrainConfig().to_dict()
+                phases = curricula.plan(chosen, defaults, user, overrides, episodes, steps)
+        if phases is None:
+            curricula.match_frame_stack(data, user)
+            if init_ckpt is not None and "eps_start" not in user.get("dqn", {}):
+                data["dqn"]["eps_start"] = curricula.INIT_EPS_START
+            if episodes is not None or steps is not None:
+                data["run"]["episodes"] = episodes or 0
+                data["run"]["steps"] = steps or 0
         source = " + ".join(f.name for f in config_files) or "config"
         config = training.TrainConfig.from_dict(data, source=source)
         if run_dir is None:
-            zone_tag = (config.env.zone or "default").replace(",", "")
+            zone_tag = (_zone_of(data) or "default").replace(",", "")
             stamp = time.strftime("%Y%m%d-%H%M%S")
             name = f"{Path(config.env.arena).stem}-{zone_tag}-seed{seed}-{stamp}"
             run_dir = Path("runs") / name
-        if (run_dir / "resume.pt").exists():
+        if (run_dir / "resume.pt").exists() or curricula.is_curriculum_dir(run_dir):
             raise QuaddqnError(
                 f"{run_dir}: --run-dir: holds a run already; continue it with --resume {run_dir}"
             )
-        trainer = training.Trainer(config, run_dir, seed=seed, init_checkpoint=init_ckpt)
-        trainer.start()
-        click.echo(f"training in {run_dir}")
-    summary = trainer.run(progress=not quiet)
+        if phases is not None:
+            runner = curricula.CurriculumRun.create(run_dir, phases, seed)
+            click.echo(f"training in {run_dir}; {runner.describe()}")
+        else:
+            trainer = training.Trainer(config, run_dir, seed=seed, init_checkpoint=init_ckpt)
+            trainer.start()
+            click.echo(f"training in {run_dir}")
+            click.echo(trainer.compute.describe())
+    if runner is not None:
+        summary = runner.run(progress=not quiet, echo=click.echo)
+        where_to = runner.run_dir
+    else:
+        summary = trainer.run(progress=not quiet)
+        where_to = trainer.run_dir
     rate = summary["recent_success_rate"]
     shown = "-" if rate is None else f"{100 * rate:.1f}%"
+    phase = f" (phase {summary['phase']})" if "phase" in summary else ""
     click.echo(
-        f"{'interrupted' if summary['interrupted'] else 'finished'}: "
+        f"{'interrupted' if summary['interrupted'] else 'finished'}{phase}: "
         f"{summary['episodes']} episodes, {summary['global_step']} steps, "
         f"{summary['wall_s']:.0f} s; recent success {shown}; "
-        f"checkpoints in {trainer.run_dir}"
+        f"checkpoints in {where_to}"
     )
     if summary["interrupted"]:
-        click.echo(f"continue with: quaddqn train --resume {trainer.run_dir}")
+        click.echo(f"continue with: quaddqn train --resume {where_to}")
         sys.exit(EXIT_INTERRUPTED)
-    best = trainer.run_dir / "best.pt"
+    best = where_to / "best.pt"
     if best.is_file():
         from quaddqn.checkpoint import load_checkpoint
         from quaddqn.selection import describe_pick
@@ -318,8 +344,21 @@ _policy_option = click.option(
 )
 
 
+def _checkpoint(path: Path | None) -> Path | None:
+    """A checkpoint given as a file, or a run folder (its ``best.pt``; a curriculum run still in
+    progress: its newest phase's)."""
+    if path is None or not path.is_dir():
+        return path
+    from quaddqn.curriculum import final_checkpoint
+
+    best = final_checkpoint(path)
+    if not best.is_file():
+        raise QuaddqnError(f"{path}: best.pt: none in this folder yet (is it a run folder?)")
+    return best
+
+
 @main.command(name="eval")
-@click.argument("ckpt", required=False, type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("ckpt", required=False, type=click.Path(path_type=Path))
 @_policy_option
 @_arena_option
 @_zone_option
@@ -358,7 +397,8 @@ _policy_option = click.option(
 def evaluate(
     ckpt, policy, arena, zone, episodes, seed, json_path, record_dir, num_envs, epsilon
 ) -> None:
-    """Evaluate checkpoint CKPT (or --policy) on held-out episodes."""
+    """Evaluate checkpoint CKPT (a .pt file or a run folder: its best.pt), or --policy, on
+    held-out episodes."""
     import json
 
     from quaddqn.bench import write_json
@@ -368,6 +408,7 @@ def evaluate(
         _writable(json_path, "--json")
     if record_dir is not None:
         _writable(record_dir, "--record", folder=True)
+    ckpt = _checkpoint(ckpt)
     config, act, labels = _policy_from(ckpt, policy, arena, zone, seed)
     if epsilon > 0:
         act = epsilon_greedy(act, len(labels), epsilon, seed)
@@ -383,7 +424,7 @@ def evaluate(
 
 
 @main.command()
-@click.argument("source", required=False, type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("source", required=False, type=click.Path(path_type=Path))
 @_policy_option
 @_arena_option
 @_zone_option
@@ -395,7 +436,8 @@ def evaluate(
     help="FILE.gif or FILE.mp4",
 )
 def replay(source, policy, arena, zone, seed, out) -> None:
-    """Draw an episode of SOURCE (a checkpoint, or a recorded .npz) or --policy to GIF/MP4."""
+    """Draw an episode of SOURCE (a checkpoint, a run folder, or a recorded .npz) or --policy
+    to GIF/MP4."""
     import tempfile
 
     from quaddqn.evaluate import run_episodes
@@ -409,7 +451,7 @@ def replay(source, policy, arena, zone, seed, out) -> None:
             raise QuaddqnError("--policy: give a recording or a policy, not both")
         recording = Recording.load(source)
     else:
-        config, act, labels = _policy_from(source, policy, arena, zone, seed)
+        config, act, labels = _policy_from(_checkpoint(source), policy, arena, zone, seed)
         with tempfile.TemporaryDirectory() as tmp:
             run_episodes(config, act, 1, seed=seed, num_envs=1, record_dir=Path(tmp))
             recording = Recording.load(Path(tmp) / "episode_0000.npz")

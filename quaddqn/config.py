@@ -27,6 +27,17 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+def merge(base: dict, extra: dict) -> dict:
+    """``base`` with ``extra`` layered over it: tables merge key by key, other values replace."""
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
 def from_dict(cls: type[T], data: Any, source: str = "config", path: str = "") -> T:
     """Build dataclass ``cls`` from ``data``; missing keys take their defaults."""
     if not isinstance(data, dict):
@@ -83,6 +94,10 @@ def _coerce(hint: Any, value: Any, source: str, key: str) -> Any:
         if not math.isfinite(value):
             raise where(source, key, f"must be finite, got {value!r}")
         return float(value)
+    if hint is dict or typing.get_origin(hint) is dict:
+        if not isinstance(value, dict):
+            raise where(source, key, f"must be a table, got {type(value).__name__}")
+        return value
     if hint is str:
         if not isinstance(value, str):
             raise where(source, key, f"must be a string, got {value!r}")

@@ -210,8 +210,21 @@ class DQNConfig:
     frame_stack: int = 1
     hidden: int = 512
     seed: int = 0
-    bf16: bool = True  # bfloat16 compute, as autocast (faster on CPUs with AMX or AVX512-BF16)
-    channels_last: bool = True  # NHWC convolutions, the first on the space-to-depth frames
+    # "auto": bf16 where the hardware computes it (AMX, AVX512-BF16), else fp32 (quaddqn.machine);
+    # bf16 runs as autocast would, on bfloat16 copies of the float32 weights
+    precision: str = "auto"
+    # NHWC convolutions, the first on the space-to-depth frames; unset: decided for the machine
+    channels_last: bool | None = None
+
+    @property
+    def bf16(self) -> bool:
+        """Whether the learner computes in bfloat16 (the precision resolved)."""
+        return self.precision == "bf16"
+
+    @property
+    def resolved(self) -> bool:
+        """Whether nothing is left for the machine to decide."""
+        return self.precision != "auto" and self.channels_last is not None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -237,6 +250,7 @@ class DQNConfig:
             "n_step": self.n_step >= 1,
             "frame_stack": self.frame_stack >= 1,
             "hidden": self.hidden >= 1,
+            "precision": self.precision in ("auto", "fp32", "bf16"),
         }
         for key, ok in checks.items():
             if not ok:
@@ -261,6 +275,14 @@ class DQNConfig:
         """
         fields = {f.name: f for f in dataclasses.fields(cls)}
         values: dict[str, Any] = {}
+        data = dict(data)
+        if "bf16" in data and "precision" not in data:
+            # Configs written before ``precision`` record ``bf16 = true | false``: their runs
+            # resume, and their checkpoints load, in the precision they were trained in.
+            legacy = data.pop("bf16")
+            if not isinstance(legacy, bool):
+                raise _config_error(source, "bf16", f"expected bool, got {legacy!r}")
+            data["precision"] = "bf16" if legacy else "fp32"
         for key, value in data.items():
             if key not in fields:
                 raise _config_error(source, key, f"unknown key (known: {', '.join(fields)})")
@@ -289,6 +311,8 @@ def _coerce(field: dataclasses.Field, value: Any, source: str) -> Any:
         return value
     if kind == "float" and is_number and math.isfinite(value):
         return float(value)
+    if kind == "str" and isinstance(value, str):
+        return value
     raise _config_error(source, field.name, f"expected {field.type}, got {value!r}")
 
 
@@ -310,7 +334,15 @@ class DQNLearner:
         goal_dim: int = 3,
         device: str = "cpu",
     ) -> None:
-        self.config = config or DQNConfig()
+        config = config or DQNConfig()
+        if not config.resolved:
+            from quaddqn.machine import resolve
+
+            compute = resolve(config.precision, config.channels_last, threads=1, device=device)
+            config = dataclasses.replace(
+                config, precision=compute.precision, channels_last=compute.channels_last
+            )
+        self.config = config
         self.n_actions = int(n_actions)
         self.device = torch.device(device)
         self.goal_dim = int(goal_dim) if self.config.fuse_goal else 0
@@ -576,11 +608,11 @@ def synthetic_batch(
     }
 
 
-#: Settings :func:`measure_update_ms` compares: name -> (bf16, channels_last).
+#: Settings :func:`measure_update_ms` compares: name -> (precision, channels_last).
 UPDATE_VARIANTS = {
-    "fp32_ms": (False, False),
-    "fp32_channels_last_ms": (False, True),
-    "bf16_channels_last_ms": (True, True),
+    "fp32_ms": ("fp32", False),
+    "fp32_channels_last_ms": ("fp32", True),
+    "bf16_channels_last_ms": ("bf16", True),
 }
 
 
@@ -593,8 +625,8 @@ def measure_update_ms(
     with each other, not across runs.
     """
     runs = {}
-    for name, (bf16, channels_last) in variants.items():
-        config = DQNConfig(batch_size=batch_size, bf16=bf16, channels_last=channels_last)
+    for name, (precision, channels_last) in variants.items():
+        config = DQNConfig(batch_size=batch_size, precision=precision, channels_last=channels_last)
         learner = DQNLearner(n_actions, config)
         batch = synthetic_batch(batch_size, n_actions, config)
         for _ in range(3):  # warm-up: oneDNN picks its kernels on first use

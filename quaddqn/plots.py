@@ -102,15 +102,47 @@ def _figure(x, series, ylabel, title, out: Path, window: int, points=()) -> Path
     return out
 
 
+def read_run(run_dir: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray] | None]:
+    """The metrics and validations of a run folder; of a curriculum run folder, those of its
+    phases one after another, episodes numbered on across phases (as the paper counts them)."""
+    from quaddqn.curriculum import is_curriculum_dir, phase_dirs
+
+    run_dir = Path(run_dir)
+    if not is_curriculum_dir(run_dir):
+        return read_metrics(run_dir / "metrics.csv"), read_validation(run_dir / "validation.csv")
+    metrics, validations, offset = [], [], 0.0
+    for folder in phase_dirs(run_dir):
+        if not (folder / "metrics.csv").is_file():
+            continue
+        try:
+            m = read_metrics(folder / "metrics.csv")
+        except QuaddqnError:  # a phase with no finished episode yet
+            continue
+        v = read_validation(folder / "validation.csv")
+        m["episode"] = m["episode"] + offset
+        if v is not None:
+            v["episode"] = v["episode"] + offset
+            validations.append(v)
+        metrics.append(m)
+        offset = m["episode"][-1] + 1
+    if not metrics:
+        raise QuaddqnError(f"{run_dir}: no phase has finished episodes yet")
+    keys = set.intersection(*(set(m) for m in metrics))
+    joined = {k: np.concatenate([m[k] for m in metrics]) for k in metrics[0] if k in keys}
+    validation = None
+    if validations:
+        validation = {k: np.concatenate([v[k] for v in validations]) for k in validations[0]}
+    return joined, validation
+
+
 def plot_run(run_dir: Path, out_dir: Path | None = None, window: int = 50) -> list[Path]:
     """Write the figures of :data:`FIGURES` as PNGs; returns their paths."""
     run_dir = Path(run_dir)
-    m = read_metrics(run_dir / "metrics.csv")
+    m, validation = read_run(run_dir)
     out_dir = Path(out_dir) if out_dir is not None else run_dir / "plots"
     window = max(1, min(window, len(m["episode"])))
     x = m["episode"]
     name = run_dir.name
-    validation = read_validation(run_dir / "validation.csv")
     checks = []
     if validation is not None:
         checks = [

@@ -35,7 +35,7 @@ import os
 import signal
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +48,7 @@ except ImportError:  # not POSIX: run folders go unlocked
     fcntl = None
 
 from quaddqn import config as configs
+from quaddqn import machine
 from quaddqn.agent import POLICY_KIND, load_policy
 from quaddqn.checkpoint import (
     first_line,
@@ -63,6 +64,7 @@ from quaddqn.dqn import DQNConfig, DQNLearner
 from quaddqn.env import NavConfig, NavVectorEnv
 from quaddqn.errors import QuaddqnError
 from quaddqn.evaluate import summarise
+from quaddqn.machine import Compute
 from quaddqn.memory import ReplayMemory, bytes_needed
 from quaddqn.schedules import crossings, linear_epsilon
 from quaddqn.seeds import VALIDATION_SET_SIZE, confirmation_seed, validation_seed
@@ -129,8 +131,8 @@ class RunConfig:
     confirm_episodes: int = 0  # episodes each candidate flies then (0: validate_episodes)
     best_window: int = 50
     device: str = "cpu"
-    threads: int = 1  # torch intra-op threads (1 is fastest on 2 cores: env and learner
-    # alternate, and two threads each oversubscribe them); 0: torch's default
+    threads: int = 0  # torch and Numba threads; 0: every core this process may use (the env
+    # and the learner take turns, so each uses them all while the other waits)
 
     def __post_init__(self) -> None:
         if self.num_envs < 1:
@@ -183,7 +185,8 @@ class TrainConfig:
         """Build from ``{"env": ..., "dqn": ..., "run": ...}``; unknown keys are errors."""
         if not isinstance(data, dict):
             raise QuaddqnError(f"{source}: must be a table")
-        unknown = sorted(set(data) - {"env", "dqn", "run"})
+        # [machine] records what a run's machine resolved (quaddqn.machine); it is not a setting.
+        unknown = sorted(set(data) - {"env", "dqn", "run", "machine"})
         if unknown:
             raise QuaddqnError(f"{source}: {unknown[0]}: unknown table (use env, dqn, run)")
         env = configs.from_dict(NavConfig, data.get("env", {}), source, "env")
@@ -209,11 +212,26 @@ def write_text_atomic(path: Path, text: str) -> None:
         raise QuaddqnError(f"{path}: cannot write: {exc.strerror}") from None
 
 
-def save_config(config: TrainConfig, path: Path) -> None:
-    """Write the resolved configuration as TOML."""
+def save_config(config: TrainConfig, path: Path, compute: Compute | None = None) -> None:
+    """Write the resolved configuration as TOML, with the machine's choices as ``[machine]``."""
     import tomli_w
 
-    write_text_atomic(path, tomli_w.dumps(config.to_dict()))
+    data = config.to_dict()
+    if compute is not None:
+        data["machine"] = compute.to_dict()
+    write_text_atomic(path, tomli_w.dumps(data))
+
+
+def resolve_compute(config: TrainConfig) -> tuple[TrainConfig, Compute]:
+    """``config`` with the learner's ``auto`` settings decided for this machine, and the choice.
+
+    A run resumed on another kind of machine keeps the precision and layout its config
+    recorded (they set its numerics); only the thread counts follow the new machine."""
+    compute = machine.resolve(
+        config.dqn.precision, config.dqn.channels_last, config.run.threads, config.run.device
+    )
+    dqn = replace(config.dqn, precision=compute.precision, channels_last=compute.channels_last)
+    return replace(config, dqn=dqn), compute
 
 
 class _EpisodeStats:
@@ -257,12 +275,17 @@ class Trainer:
     def __init__(
         self, config: TrainConfig, run_dir: Path, seed: int = 0, init_checkpoint: Path | None = None
     ) -> None:
+        config, self.compute = resolve_compute(config)
         self.config = config
         self.run_dir = Path(run_dir)
         self.seed = seed
         cfg = config
-        if cfg.run.threads > 0:
-            set_torch_threads(cfg.run.threads)
+        set_threads(self.compute.torch_threads, self.compute.numba_threads)
+        if cfg.dqn.bf16 and machine.detect().native_bf16 is False and cfg.run.device == "cpu":
+            logger.warning(
+                "this run computes in bf16 (its config says so), which this CPU emulates in "
+                "software: expect it several times slower than fp32"
+            )
         self.env = NavVectorEnv(cfg.run.num_envs, cfg.env)
         n_actions = int(self.env.single_action_space.n)
         image_hw = tuple(self.env.single_observation_space["depth"].shape[1:])
@@ -307,7 +330,7 @@ class Trainer:
         self.last_losses = {"td_loss": float("nan"), "q_values": float("nan")}
         self.obs: dict[str, np.ndarray] | None = None
         self.action_deg = np.array(self.env.sim.actions.values_deg)
-        self._lock: _RunLock | None = None
+        self._lock: RunLock | None = None
 
     # ------------------------------------------------------------ setup
     def _init_from(self, path: Path) -> None:
@@ -333,7 +356,7 @@ class Trainer:
                 f"{self.run_dir}: cannot create the run folder: {exc.strerror}"
             ) from None
         self.lock()
-        save_config(self.config, self.run_dir / "config.toml")
+        save_config(self.config, self.run_dir / "config.toml", self.compute)
         write_text_atomic(self.run_dir / "metrics.csv", ",".join(METRIC_COLUMNS) + "\n")
         columns = self._validation_columns()
         write_text_atomic(self.run_dir / "validation.csv", ",".join(columns) + "\n")
@@ -523,9 +546,9 @@ class Trainer:
 
     # ------------------------------------------------------------ driver
     def lock(self) -> None:
-        """Take the run folder's lock (once); see :class:`_RunLock`."""
+        """Take the run folder's lock (once); see :class:`RunLock`."""
         if self._lock is None:
-            self._lock = _RunLock(self.run_dir)
+            self._lock = RunLock(self.run_dir)
 
     def run(self, progress: bool = True) -> dict:
         """Train until the budget is spent; Ctrl-C (or SIGTERM) saves and stops cleanly.
@@ -741,7 +764,7 @@ class Trainer:
             save_checkpoint(self.run_dir / "best.pt", {**self.policy_payload(), "score": score})
 
 
-class _RunLock:
+class RunLock:
     """An exclusive ``flock`` on ``RUN_DIR/.lock`` (which holds the owner's pid), so that a
     second trainer in a live run folder is refused instead of interleaving two runs'
     checkpoints. The kernel drops the lock when its process dies, SIGKILL included."""
@@ -800,15 +823,19 @@ class _StopRequest:
             signal.signal(sig, handler)
 
 
-def set_torch_threads(n: int) -> None:
-    """Run torch on ``n`` threads, for good. Numba's OpenMP threading layer, when it starts (at
-    the first parallel kernel), resets OpenMP's thread count, torch's included, to the number of
-    cores: without starting it first, a fresh process trained on 2 torch threads whatever it
-    asked for, and its numbers differed in the last bits from a second run in the same process."""
+def set_threads(torch_threads: int, numba_threads: int | None = None) -> None:
+    """Run torch on ``torch_threads`` threads, for good, and Numba's kernels on
+    ``numba_threads``. Numba's OpenMP threading layer, when it starts (at the first parallel
+    kernel), resets OpenMP's thread count, torch's included, to the number of cores: without
+    starting it first, a fresh process trained on 2 torch threads whatever it asked for, and its
+    numbers differed in the last bits from a second run in the same process."""
+    import numba
     from numba.np.ufunc import parallel
 
     parallel._launch_threads()
-    torch.set_num_threads(n)
+    torch.set_num_threads(torch_threads)
+    if numba_threads is not None:
+        numba.set_num_threads(numba_threads)
 
 
 def _finite_weights(network: torch.nn.Module) -> bool:
@@ -850,7 +877,7 @@ def resume(run_dir: Path, episodes: int | None = None, steps: int | None = None)
     or ``steps`` replace its budget (a longer run, same dynamics)."""
     run_dir = Path(run_dir)
     # Lock first: a live run's checkpoint is neither read half-way nor its temporaries removed.
-    lock = _RunLock(run_dir) if (run_dir / "resume.pt").is_file() else None
+    lock = RunLock(run_dir) if (run_dir / "resume.pt").is_file() else None
     try:
         payload = load_checkpoint(
             run_dir / "resume.pt",

@@ -62,7 +62,7 @@ def test_config_files_layer_in_order_and_errors_name_the_file(tmp_path):
     base = tmp_path / "base.toml"
     base.write_text("[env]\nmax_steps = 30\n[dqn]\nhidden = 32\nlearning_starts = 1000\n")
     over = tmp_path / "over.toml"
-    over.write_text("[dqn]\nhidden = 16\nbf16 = false\n[run]\nnum_envs = 1\n")
+    over.write_text("[dqn]\nhidden = 16\nprecision = 'fp32'\n[run]\nnum_envs = 1\n")
     run = tmp_path / "run"
     args = ["train", "--arena", "wobbles", "--zone", "A", "--steps", "3", "--quiet"]
     result = CliRunner().invoke(

@@ -216,8 +216,8 @@ def test_folded_scale_and_space_to_depth_give_the_plain_convolution(frames, imag
 
 def test_learner_with_space_to_depth_gives_the_networks_q_values():
     obs = _obs(6, seed=2)
-    plain = DQNLearner(5, _small_config(bf16=False, channels_last=False))
-    s2d = DQNLearner(5, _small_config(bf16=False, channels_last=True))
+    plain = DQNLearner(5, _small_config(precision="fp32", channels_last=False))
+    s2d = DQNLearner(5, _small_config(precision="fp32", channels_last=True))
     expected = plain.online(torch.as_tensor(obs["depth"]), torch.as_tensor(obs["goal"]))
     np.testing.assert_allclose(s2d.q_values(obs), expected.detach().numpy(), atol=1e-5)
 
@@ -225,7 +225,7 @@ def test_learner_with_space_to_depth_gives_the_networks_q_values():
 def test_config_round_trip_and_refusals():
     config = DQNConfig(lr=3e-4, n_step=3, eps_fraction=0.2, dueling=True)
     data = config.to_dict()
-    assert all(isinstance(v, bool | int | float | type(None)) for v in data.values())
+    assert all(isinstance(v, bool | int | float | str | type(None)) for v in data.values())
     assert DQNConfig.from_dict(data) == config
     assert DQNConfig.from_dict({"lr": 1}).lr == 1.0  # an int is fine for a float
     with pytest.raises(QuaddqnError, match=r"run\.toml: learning_rate: unknown key"):
@@ -241,7 +241,8 @@ def test_config_round_trip_and_refusals():
 
 
 def _small_config(**overrides) -> DQNConfig:
-    return DQNConfig(**{"hidden": 64, "lr": 1e-3, "seed": 1, **overrides})
+    base = {"hidden": 64, "lr": 1e-3, "seed": 1, "precision": "fp32", "channels_last": True}
+    return DQNConfig(**{**base, **overrides})
 
 
 def _obs(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -291,7 +292,7 @@ def _chain_batch():
 @pytest.mark.parametrize("bf16", [False, True])
 def test_learns_the_analytic_q_of_a_two_state_chain(bf16):
     frames, batch, q_star = _chain_batch()
-    learner = DQNLearner(2, _small_config(bf16=bf16, gamma=0.5))
+    learner = DQNLearner(2, _small_config(precision="bf16" if bf16 else "fp32", gamma=0.5))
     losses = []
     for step in range(160):
         losses.append(learner.update(batch)["td_loss"])
@@ -351,7 +352,7 @@ def test_update_takes_a_replay_memory_batch():
 
 def test_state_round_trip_continues_identically(tmp_path):
     frames, batch, _ = _chain_batch()
-    config = _small_config(gamma=0.5, bf16=False)
+    config = _small_config(gamma=0.5, precision="fp32")
     first = DQNLearner(2, config)
     for _ in range(3):
         first.update(batch)
@@ -371,7 +372,9 @@ def test_state_round_trip_continues_identically(tmp_path):
 def test_policy_average_is_the_moving_average_of_the_online_weights(bf16):
     frames, batch, _ = _chain_batch()
     decay = 0.8
-    learner = DQNLearner(2, _small_config(gamma=0.5, bf16=bf16, policy_average=decay))
+    learner = DQNLearner(
+        2, _small_config(gamma=0.5, precision="bf16" if bf16 else "fp32", policy_average=decay)
+    )
     expected = {k: v.double() for k, v in learner.online.state_dict().items()}
     for _ in range(5):
         learner.update(batch)
@@ -403,7 +406,7 @@ def test_without_averaging_the_policy_is_the_online_network():
 
 def test_state_round_trip_keeps_the_average(tmp_path):
     _, batch, _ = _chain_batch()
-    config = _small_config(gamma=0.5, bf16=False, policy_average=0.5)
+    config = _small_config(gamma=0.5, precision="fp32", policy_average=0.5)
     first = DQNLearner(2, config)
     first.update(batch)
     save_checkpoint(tmp_path / "l.pt", {"learner": first.state_dict()})
@@ -440,7 +443,7 @@ def test_bf16_learner_computes_what_autocast_computes(channels_last):
     # give the same numbers: losses, weights after Adam steps, Q-values, after a target sync
     # and after weights loaded from outside. Channels-last, the learner feeds the networks the
     # space-to-depth frames, and so does the reference.
-    config = _small_config(bf16=True, channels_last=channels_last)
+    config = _small_config(precision="bf16", channels_last=channels_last)
     learner = DQNLearner(5, config)
     online, target = copy.deepcopy(learner.online), copy.deepcopy(learner.target)
     optimizer = torch.optim.Adam(online.parameters(), lr=config.lr, eps=config.adam_eps, fused=True)
@@ -460,7 +463,7 @@ def test_bf16_learner_computes_what_autocast_computes(channels_last):
         assert np.array_equal(learner.q_values(obs), expected.float().numpy())
     for a, b in zip(learner.online.parameters(), online.parameters(), strict=True):
         assert torch.equal(a, b)
-    other = DQNLearner(5, _small_config(bf16=False, seed=9))
+    other = DQNLearner(5, _small_config(precision="fp32", seed=9))
     learner.online.load_state_dict(other.online.state_dict())
     np.testing.assert_allclose(learner.q_values(obs), other.q_values(obs), rtol=0.05, atol=0.05)
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from quaddqn.cli import _deep_merge
+from quaddqn.config import merge
 from quaddqn.train import TrainConfig, load_config_file
 
 CONFIGS = Path(__file__).resolve().parents[1] / "experiments" / "configs"
@@ -18,7 +18,7 @@ ABLATIONS = sorted(p.stem for p in CONFIGS.glob("ablate_*.toml"))
 def layered(*names: str) -> TrainConfig:
     data = TrainConfig().to_dict()
     for name in names:
-        data = _deep_merge(data, load_config_file(CONFIGS / f"{name}.toml"))
+        data = merge(data, load_config_file(CONFIGS / f"{name}.toml"))
     return TrainConfig.from_dict(data, source=" + ".join(names))
 
 

@@ -46,7 +46,7 @@ TINY_DQN = DQNConfig(
     target_update_interval=50,
     eps_decay_steps=300,
     hidden=32,
-    bf16=False,
+    precision="fp32",
 )
 TINY_TOML = f"""
 [env]
@@ -63,7 +63,7 @@ batch_size = 8
 target_update_interval = 50
 eps_decay_steps = 300
 hidden = 32
-bf16 = false
+precision = "fp32"
 [run]
 num_envs = {NUM_ENVS}
 threads = 1

@@ -29,7 +29,7 @@ from quaddqn.train import RunConfig, TrainConfig, Trainer
 CHILD_ENV = {**os.environ, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
 TINY_ENV = NavConfig(zone="A", max_steps=30, width=52, height=52, physics_hz=240.0)
 TINY_DQN = DQNConfig(
-    buffer_size=300, learning_starts=16, train_freq=16, batch_size=8, hidden=32, bf16=False
+    buffer_size=300, learning_starts=16, train_freq=16, batch_size=8, hidden=32, precision="fp32"
 )
 
 
@@ -248,7 +248,7 @@ def test_hostile_checkpoints_are_refused_and_never_run(tiny_run, tmp_path, comma
         config = tmp_path / "tiny.toml"
         config.write_text(
             f'[env]\nzone = "A"\nwidth = 52\nheight = 52\n[dqn]\nhidden = {hidden}\n'
-            "bf16 = false\nbuffer_size = 300\n[run]\nnum_envs = 2\nthreads = 1\n"
+            "precision = 'fp32'\nbuffer_size = 300\n[run]\nnum_envs = 2\nthreads = 1\n"
         )
         args = ["train", "--config", str(config), "--init", str(path), "--steps", "10"]
         args += ["--run-dir", str(tmp_path / "new"), "--quiet"]
@@ -308,7 +308,7 @@ def test_a_network_with_non_finite_output_raises_where_it_acts(nan_policy):
 def test_init_from_a_non_finite_network_is_refused(nan_policy, tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text(
-        '[env]\nzone = "A"\nwidth = 52\nheight = 52\n[dqn]\nhidden = 32\nbf16 = false\n'
+        '[env]\nzone = "A"\nwidth = 52\nheight = 52\n[dqn]\nhidden = 32\nprecision = "fp32"\n'
         "buffer_size = 300\n[run]\nnum_envs = 2\nthreads = 1\n"
     )
     line = _one_line_error(

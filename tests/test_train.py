@@ -30,7 +30,7 @@ TINY_DQN = DQNConfig(
     target_update_interval=50,
     eps_decay_steps=300,
     hidden=32,
-    bf16=False,
+    precision="fp32",
 )
 
 
@@ -118,7 +118,7 @@ def test_train_eval_replay_plot_from_the_cli(tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text(
         "[env]\nmax_steps = 30\n[dqn]\nbuffer_size = 1000\nlearning_starts = 32\n"
-        "batch_size = 8\nhidden = 32\nbf16 = false\n[run]\nnum_envs = 2\nthreads = 1\n"
+        "batch_size = 8\nhidden = 32\nprecision = 'fp32'\n[run]\nnum_envs = 2\nthreads = 1\n"
     )
     run = tmp_path / "run"
     runner = CliRunner()
@@ -213,7 +213,7 @@ def test_ctrl_c_saves_and_resume_continues(tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text(
         "[env]\nmax_steps = 30\n[dqn]\nbuffer_size = 1000\nlearning_starts = 32\n"
-        "batch_size = 8\nhidden = 32\nbf16 = false\n[run]\nnum_envs = 2\n"
+        "batch_size = 8\nhidden = 32\nprecision = 'fp32'\n[run]\nnum_envs = 2\n"
         "threads = 1\n"
     )
     proc = subprocess.Popen(
@@ -306,7 +306,7 @@ def test_init_starts_from_the_checkpoint_and_explores_from_a_lower_epsilon(tmp_p
     config = tmp_path / "tiny.toml"
     config.write_text(
         "[env]\nmax_steps = 20\n[dqn]\nbuffer_size = 500\nlearning_starts = 16\n"
-        "batch_size = 8\nhidden = 32\nbf16 = false\n[run]\nnum_envs = 2\n"
+        "batch_size = 8\nhidden = 32\nprecision = 'fp32'\n[run]\nnum_envs = 2\n"
     )
     runner = CliRunner()
     first = tmp_path / "first"

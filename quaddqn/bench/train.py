@@ -1,7 +1,8 @@
 """``quaddqn bench train``: env steps per second while the Double DQN learns.
 
 A :class:`~quaddqn.train.Trainer` with the default :class:`~quaddqn.train.TrainConfig` (its
-drones, memory, batch, train frequency, bf16 and channels-last learner), on the given arena
+drones, memory, batch, train frequency, and the learner the machine resolves: precision,
+layout and threads, see :mod:`quaddqn.machine`), on the given arena
 zone, in a temporary run folder. It collects untimed until learning starts, takes a few hundred
 more env steps of learning untimed (oneDNN picks its kernels on first use), then times
 :meth:`~quaddqn.train.Trainer.step` for the given number of env steps (summed over drones):
@@ -67,7 +68,7 @@ def prepare(
     warmup_steps: int = WARMUP_STEPS,
 ) -> Trainer:
     """A default trainer on ``arena``'s ``zone`` in ``run_dir``, ``warmup_steps`` env steps past
-    learning starts; ``dqn`` changes learner settings (e.g. ``{"bf16": False}``)."""
+    learning starts; ``dqn`` changes learner settings (e.g. ``{"precision": "fp32"}``)."""
     data = TrainConfig().to_dict()
     data["env"] = {**data["env"], "arena": arena}
     data["dqn"] = {**data["dqn"], **(dqn or {})}
@@ -150,7 +151,10 @@ def run(arena: str = "wobbles", zone: str | None = "A", steps: int = 4000, seed:
         "train_freq": cfg.dqn.train_freq,
         "gradient_steps": cfg.dqn.gradient_steps,
         "learning_starts": cfg.dqn.learning_starts,
-        "bf16": cfg.dqn.bf16,
+        "precision": cfg.dqn.precision,
+        "channels_last": cfg.dqn.channels_last,
+        "precision_reason": trainer.compute.reason,
+        "cpu": trainer.compute.cpu,
         "epsilon": epsilon,
         "load_avg_1min_before": load_before,
         "load_avg_1min_after": os.getloadavg()[0],

@@ -1,0 +1,319 @@
+"""Curricula: one ``quaddqn train`` in phases, each from the network the last phase picked.
+
+``quaddqn train --arena wobbles --zone D`` trains the paper's protocol: zones A and B, then D
+from the pretrained network. The built-in curricula live in ``quaddqn/curricula.toml``; a
+``--config`` file's ``[curriculum]`` table replaces them (same keys), ``enabled = false`` there
+or ``--no-curriculum`` trains the zone alone.
+
+A curriculum run folder holds ``curriculum.toml`` (the seed, every phase's full config, how many
+phases finished), one ordinary run folder per phase (``1-AB/``, ``2-D/``: config, metrics,
+checkpoints, ``resume.pt``), and, once the last phase finishes, its ``best.pt`` and
+``latest.pt``. Phase ``k + 1`` starts from phase ``k``'s ``best.pt`` (``--init``). ``--resume``
+continues the phase in progress where it stopped, or starts the next one.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from quaddqn import config as configs
+from quaddqn.errors import QuaddqnError, where
+
+#: The state file of a curriculum run folder.
+CURRICULUM_FILE = "curriculum.toml"
+#: Epsilon a phase started from a pretrained network explores from (unless a config sets it):
+#: restarting at 1 throws away what pretraining learned (measured on zone D after A,B: 90% vs
+#: 6% success in episodes 200-300).
+INIT_EPS_START = 0.3
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One phase: its ``zone`` spec and budget, and settings layered over the curriculum's."""
+
+    name: str
+    zone: str
+    episodes: int = 0
+    steps: int = 0
+    env: dict = field(default_factory=dict)
+    dqn: dict = field(default_factory=dict)
+    run: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.name or not all(c.isalnum() or c in "-_" for c in self.name):
+            raise ValueError(f"name: must be letters, digits, - or _, got {self.name!r}")
+        if self.episodes < 0 or self.steps < 0 or self.episodes == self.steps == 0:
+            raise ValueError("episodes or steps: give a budget > 0")
+
+
+@dataclass(frozen=True)
+class Curriculum:
+    """Settings layered over the defaults in every phase (``env``, ``dqn``, ``run``) and the
+    phases in order; ``enabled = false`` trains the zone alone."""
+
+    description: str = ""
+    enabled: bool = True
+    env: dict = field(default_factory=dict)
+    dqn: dict = field(default_factory=dict)
+    run: dict = field(default_factory=dict)
+    phases: tuple[Phase, ...] = ()
+
+    def __post_init__(self) -> None:
+        names = [p.name for p in self.phases]
+        if len(set(names)) != len(names):
+            raise ValueError(f"phases: names must differ, got {names}")
+
+
+def parse(data: Any, source: str, path: str = "curriculum") -> Curriculum:
+    """A curriculum table, every key checked (unknown keys and wrong types are errors)."""
+    if not isinstance(data, dict):
+        raise where(source, path, "must be a table")
+    phases = data.get("phases", [])
+    if not isinstance(phases, list):
+        raise where(source, f"{path}.phases", "must be an array of tables")
+    base = configs.from_dict(
+        Curriculum, {k: v for k, v in data.items() if k != "phases"}, source, path
+    )
+    parsed = tuple(
+        configs.from_dict(Phase, phase, source, f"{path}.phases[{i}]")
+        for i, phase in enumerate(phases)
+    )
+    if base.enabled and not parsed:
+        raise where(source, f"{path}.phases", "give at least one phase (or enabled = false)")
+    try:
+        return Curriculum(base.description, base.enabled, base.env, base.dqn, base.run, parsed)
+    except ValueError as exc:
+        raise where(source, path, str(exc)) from None
+
+
+def builtin(arena_path: Path, zone: str) -> Curriculum | None:
+    """The built-in curriculum of a built-in arena's zone (``None`` if it has none)."""
+    from quaddqn.arena import builtin_dir
+
+    if Path(arena_path).resolve().parent != builtin_dir().resolve():
+        return None
+    text = (resources.files("quaddqn") / "curricula.toml").read_text(encoding="utf-8")
+    table = tomllib.loads(text).get(Path(arena_path).stem, {})
+    key = "all" if zone.strip().lower() == "all" else zone.strip()
+    if key not in table:
+        return None
+    return parse(table[key], "curricula.toml", f"{Path(arena_path).stem}.{key}")
+
+
+def match_frame_stack(data: dict, *layers: dict) -> None:
+    """The env stacks the frames the network reads: a frame stack that the ``layers`` (config
+    tables given by a user or a curriculum) set in only one of ``[env]`` and ``[dqn]`` is set in
+    the other too (set in both, they must agree: the trainer checks)."""
+    given = {"env": None, "dqn": None}
+    for layer in layers:
+        for table in given:
+            value = layer.get(table, {}).get("frame_stack")
+            if value is not None:
+                given[table] = value
+    if given["env"] is not None and given["dqn"] is None:
+        data["dqn"]["frame_stack"] = given["env"]
+    elif given["dqn"] is not None and given["env"] is None:
+        data["env"]["frame_stack"] = given["dqn"]
+
+
+def plan(
+    curriculum: Curriculum,
+    defaults: dict,
+    user: dict,
+    overrides: dict,
+    episodes: int | None = None,
+    steps: int | None = None,
+) -> list[tuple[str, dict]]:
+    """Every phase's full config: the ``defaults``, the curriculum's settings, the phase's,
+    then the ``user``'s config files and the command line's ``overrides`` (later layers win);
+    the zone and budget are the phase's. ``episodes`` / ``steps`` (the command line's budget)
+    are split over the phases in proportion to their own budgets."""
+    phases = curriculum.phases
+    total = {"episodes": sum(p.episodes for p in phases), "steps": sum(p.steps for p in phases)}
+    out = []
+    for i, phase in enumerate(phases):
+        common = {"env": curriculum.env, "dqn": curriculum.dqn, "run": curriculum.run}
+        own = {"env": phase.env, "dqn": phase.dqn, "run": phase.run}
+        data = configs.merge(configs.merge(defaults, common), own)
+        explored = "eps_start" in phase.dqn or "eps_start" in user.get("dqn", {})
+        if i > 0 and not explored:
+            data["dqn"]["eps_start"] = INIT_EPS_START
+        data = configs.merge(configs.merge(data, user), overrides)
+        match_frame_stack(data, common, own, user)
+        data["env"]["zone"] = phase.zone
+        budget = {"episodes": phase.episodes, "steps": phase.steps}
+        if episodes is not None or steps is not None:
+            budget = {
+                key: _share(given, getattr(phase, key), total[key])
+                for key, given in (("episodes", episodes), ("steps", steps))
+            }
+            if budget["episodes"] == budget["steps"] == 0:  # e.g. --steps for episode phases
+                budget = {
+                    key: _share(given, phase.episodes + phase.steps, sum(total.values()))
+                    for key, given in (("episodes", episodes), ("steps", steps))
+                }
+        data["run"].update(budget)
+        out.append((phase.name, data))
+    return out
+
+
+def _share(given: int | None, part: int, total: int) -> int:
+    if not given or not part or not total:
+        return 0
+    return max(1, round(given * part / total))
+
+
+def folder_name(index: int, name: str) -> str:
+    """The phase folder: ``1-AB``, ``2-D``, ..."""
+    return f"{index + 1}-{name}"
+
+
+def is_curriculum_dir(path: Path) -> bool:
+    return (Path(path) / CURRICULUM_FILE).is_file()
+
+
+def final_checkpoint(run_dir: Path, name: str = "best.pt") -> Path:
+    """``name`` of a run folder: its own, else (a curriculum still running) the newest phase's."""
+    run_dir = Path(run_dir)
+    if (run_dir / name).is_file() or not is_curriculum_dir(run_dir):
+        return run_dir / name
+    state = read_state(run_dir)
+    for index in range(len(state["phases"]) - 1, -1, -1):
+        path = run_dir / state["phases"][index]["folder"] / name
+        if path.is_file():
+            return path
+    return run_dir / name
+
+
+def phase_dirs(run_dir: Path) -> list[Path]:
+    """The phase folders of a curriculum run folder that exist, in order."""
+    state = read_state(run_dir)
+    dirs = [Path(run_dir) / phase["folder"] for phase in state["phases"]]
+    return [d for d in dirs if d.is_dir()]
+
+
+def read_state(run_dir: Path) -> dict:
+    """``curriculum.toml`` of ``run_dir``, checked."""
+    path = Path(run_dir) / CURRICULUM_FILE
+    data = configs.read_toml(path)
+    phases = data.get("phases")
+    if not isinstance(phases, list) or not phases:
+        raise QuaddqnError(f"{path}: phases: missing (not a quaddqn curriculum file)")
+    for i, phase in enumerate(phases):
+        if not isinstance(phase, dict) or not all(k in phase for k in ("name", "folder", "config")):
+            raise QuaddqnError(f"{path}: phases[{i}]: needs name, folder and config")
+    for key in ("seed", "finished"):
+        if isinstance(data.get(key), bool) or not isinstance(data.get(key), int):
+            raise QuaddqnError(f"{path}: {key}: must be an integer")
+    return data
+
+
+def write_state(run_dir: Path, state: dict) -> None:
+    import tomli_w
+
+    from quaddqn.train import write_text_atomic
+
+    write_text_atomic(Path(run_dir) / CURRICULUM_FILE, tomli_w.dumps(state))
+
+
+class CurriculumRun:
+    """The phases of a curriculum run folder, trained in order (see the module docstring)."""
+
+    def __init__(self, run_dir: Path, state: dict) -> None:
+        self.run_dir = Path(run_dir)
+        self.state = state
+
+    @classmethod
+    def create(cls, run_dir: Path, phases: list[tuple[str, dict]], seed: int) -> CurriculumRun:
+        """A new curriculum run in ``run_dir``. Every phase's config is checked now, and the
+        machine's compute choices (precision, layout) are made once, for all phases."""
+        from quaddqn.train import TrainConfig, resolve_compute
+
+        checked = []
+        for name, data in phases:
+            config = TrainConfig.from_dict(data, source=f"curriculum phase {name}")
+            checked.append((name, config))
+        _, compute = resolve_compute(checked[0][1])
+        records = []
+        for index, (name, config) in enumerate(checked):
+            data = config.to_dict()
+            data["dqn"].update(precision=compute.precision, channels_last=compute.channels_last)
+            records.append({"name": name, "folder": folder_name(index, name), "config": data})
+        try:
+            Path(run_dir).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise QuaddqnError(f"{run_dir}: cannot create the run folder: {exc.strerror}") from None
+        state = {"seed": seed, "finished": 0, "phases": records}
+        write_state(run_dir, state)
+        return cls(run_dir, state)
+
+    @classmethod
+    def open(cls, run_dir: Path) -> CurriculumRun:
+        return cls(run_dir, read_state(run_dir))
+
+    @property
+    def phases(self) -> list[dict]:
+        return self.state["phases"]
+
+    def describe(self) -> str:
+        parts = []
+        for phase in self.phases:
+            run = phase["config"]["run"]
+            budget = (
+                f"{run['episodes']} episodes" if run.get("episodes") else f"{run['steps']} steps"
+            )
+            parts.append(f"{phase['name']} (zone {phase['config']['env']['zone']}, {budget})")
+        return "curriculum: " + " -> ".join(parts)
+
+    def run(self, progress: bool = True, echo=print) -> dict:
+        """Train the phases not yet finished; returns the last phase's summary (with
+        ``interrupted`` true if a signal stopped it: ``--resume`` then continues there)."""
+        from quaddqn import train as training
+        from quaddqn.checkpoint import load_checkpoint, save_checkpoint
+        from quaddqn.selection import describe_pick
+
+        lock = training.RunLock(self.run_dir)
+        try:
+            summary: dict = {}
+            seed, n = self.state["seed"], len(self.phases)
+            for index in range(self.state["finished"], n):
+                phase = self.phases[index]
+                folder = self.run_dir / phase["folder"]
+                if (folder / "resume.pt").is_file():
+                    trainer = training.resume(folder)
+                    how = f"resuming at episode {trainer.episodes}"
+                else:
+                    config = training.TrainConfig.from_dict(
+                        phase["config"], source=f"{self.run_dir / CURRICULUM_FILE}: {phase['name']}"
+                    )
+                    init = None
+                    if index > 0:
+                        init = self.run_dir / self.phases[index - 1]["folder"] / "best.pt"
+                    trainer = training.Trainer(config, folder, seed=seed, init_checkpoint=init)
+                    trainer.start()
+                    how = "from " + (str(init) if init else "a random network")
+                echo(f"phase {index + 1}/{n} {phase['name']} in {folder} ({how})")
+                echo(trainer.compute.describe())
+                summary = trainer.run(progress=progress)
+                summary["phase"] = phase["name"]
+                if summary["interrupted"]:
+                    return summary
+                best = folder / "best.pt"
+                if best.is_file():
+                    line = describe_pick(load_checkpoint(best))
+                    if line is not None:
+                        echo(f"phase {phase['name']}: {line}")
+                self.state["finished"] = index + 1
+                write_state(self.run_dir, self.state)
+            last = self.run_dir / self.phases[-1]["folder"]
+            for name in ("best.pt", "latest.pt"):
+                if (last / name).is_file():
+                    save_checkpoint(self.run_dir / name, load_checkpoint(last / name))
+            summary.setdefault("interrupted", False)
+            return summary
+        finally:
+            lock.release()

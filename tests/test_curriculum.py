@@ -1,0 +1,211 @@
+"""Curricula: the phases' order and configs, the hand-over of the network, resume in the middle
+of a phase, and the plain command on a tiny budget."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from quaddqn import curriculum as curricula
+from quaddqn.arena import builtin_dir
+from quaddqn.checkpoint import load_checkpoint
+from quaddqn.cli import main
+from quaddqn.curriculum import Curriculum, CurriculumRun, Phase, builtin, parse, plan
+from quaddqn.errors import QuaddqnError
+from quaddqn.train import TrainConfig, Trainer
+
+TINY = {
+    "env": {"max_steps": 40},
+    "dqn": {
+        "buffer_size": 2000,
+        "learning_starts": 64,
+        "batch_size": 8,
+        "target_update_interval": 50,
+        "eps_decay_steps": 300,
+        "hidden": 32,
+        "precision": "fp32",
+    },
+    "run": {"num_envs": 2, "threads": 1, "validate_every": 4, "validate_episodes": 2},
+}
+TINY_TOML = """
+[env]
+max_steps = 40
+[dqn]
+buffer_size = 2000
+learning_starts = 64
+batch_size = 8
+hidden = 32
+precision = 'fp32'
+[run]
+num_envs = 2
+threads = 1
+validate_every = 4
+validate_episodes = 2
+"""
+
+
+def _wobbles(zone):
+    return builtin(builtin_dir() / "wobbles.toml", zone)
+
+
+def test_the_built_in_curricula():
+    d = _wobbles("D")
+    assert [(p.name, p.zone, p.episodes) for p in d.phases] == [("AB", "A,B", 300), ("D", "D", 700)]
+    assert [p.zone for p in _wobbles("all").phases] == ["A,B", "D", "all"]
+    assert _wobbles("A") is None and _wobbles("A,B") is None
+    blocks = builtin(builtin_dir() / "blocks.toml", "goals")
+    assert [p.zone for p in blocks.phases] == ["avoid", "goals"]
+
+
+def test_a_copy_of_a_built_in_arena_has_no_built_in_curriculum(tmp_path):
+    shutil.copy(builtin_dir() / "wobbles.toml", tmp_path / "wobbles.toml")
+    assert builtin(tmp_path / "wobbles.toml", "D") is None
+
+
+def test_the_plan_layers_defaults_curriculum_phase_user_and_flags():
+    defaults = TrainConfig().to_dict()
+    user = {"dqn": {"lr": 5e-5, "learning_starts": 900}}
+    flags = {"env": {"arena": "wobbles"}, "dqn": {"seed": 4}, "run": {"num_envs": 2}}
+    phases = plan(_wobbles("D"), defaults, user, flags)
+    (first_name, first), (second_name, second) = phases
+    assert (first_name, second_name) == ("AB", "D")
+    assert (first["env"]["zone"], second["env"]["zone"]) == ("A,B", "D")
+    assert first["run"]["episodes"] == 300 and second["run"]["episodes"] == 700
+    for data in (first, second):
+        assert data["env"]["frame_stack"] == data["dqn"]["frame_stack"] == 4
+        assert data["dqn"]["train_freq"] == 2 and data["dqn"]["lr"] == 5e-5
+        assert data["dqn"]["seed"] == 4 and data["run"]["num_envs"] == 2
+        assert data["dqn"]["learning_starts"] == 900  # the user's file wins over the phase's
+    assert first["dqn"]["eps_start"] == 1.0
+    assert second["dqn"]["eps_start"] == curricula.INIT_EPS_START  # from a pretrained network
+    plain = plan(_wobbles("D"), defaults, {}, flags)
+    assert plain[1][1]["dqn"]["learning_starts"] == 500
+    short = plan(_wobbles("D"), defaults, {}, flags, episodes=100)
+    assert [data["run"]["episodes"] for _, data in short] == [30, 70]
+    by_steps = plan(_wobbles("D"), defaults, {}, flags, steps=1000)
+    assert [(d["run"]["episodes"], d["run"]["steps"]) for _, d in by_steps] == [(0, 300), (0, 700)]
+
+
+@pytest.mark.parametrize(
+    ("table", "key"),
+    [
+        ({"phases": [{"name": "a", "zone": "A", "episodes": 5, "colour": 1}]}, "phases[0].colour"),
+        ({"phases": [{"name": "a", "zone": "A", "episodes": "5"}]}, "phases[0].episodes"),
+        ({"phases": [{"name": "a", "zone": "A"}]}, "phases[0]"),
+        ({"phases": []}, "phases"),
+        ({"dqn": 3, "phases": [{"name": "a", "zone": "A", "episodes": 1}]}, "dqn"),
+        ({"enabled": "no"}, "enabled"),
+    ],
+)
+def test_a_bad_curriculum_table_names_the_file_and_key(table, key):
+    with pytest.raises(QuaddqnError, match=f"my.toml: curriculum.{key}".replace("[", r"\[")):
+        parse(table, "my.toml")
+
+
+def _tiny_curriculum(learning_starts_2=None):
+    second = {} if learning_starts_2 is None else {"learning_starts": learning_starts_2}
+    return Curriculum(
+        phases=(
+            Phase(name="first", zone="A", steps=160),
+            Phase(name="second", zone="B", steps=160, dqn=second),
+        )
+    )
+
+
+def _create(path, curriculum, seed=2):
+    defaults = curricula.configs.merge(TrainConfig().to_dict(), TINY)
+    phases = plan(curriculum, defaults, {}, {"dqn": {"seed": seed}})
+    return CurriculumRun.create(path, phases, seed=seed)
+
+
+def test_each_phase_starts_from_the_network_the_last_one_picked(tmp_path):
+    # The second phase learns nothing (learning starts after its budget), so its network is
+    # the one it was handed.
+    runner = _create(tmp_path / "run", _tiny_curriculum(learning_starts_2=10_000))
+    lines = []
+    summary = runner.run(progress=False, echo=lines.append)
+    assert not summary["interrupted"]
+    run = tmp_path / "run"
+    assert [p.name for p in sorted(run.iterdir()) if p.is_dir()] == ["1-first", "2-second"]
+    assert lines[0].startswith("phase 1/2 first") and any("phase 2/2 second" in x for x in lines)
+    handed = load_checkpoint(run / "1-first" / "best.pt")["model"]
+    kept = load_checkpoint(run / "2-second" / "latest.pt")["model"]
+    for key in handed:
+        torch.testing.assert_close(handed[key], kept[key], rtol=0, atol=0)
+    top = load_checkpoint(run / "best.pt")
+    assert top["config"]["env"]["zone"] == "B"
+    last = load_checkpoint(run / "2-second" / "best.pt")
+    assert top["episodes"] == last["episodes"] and top["model"].keys() == last["model"].keys()
+    for key in top["model"]:
+        torch.testing.assert_close(top["model"][key], last["model"][key], rtol=0, atol=0)
+    assert curricula.read_state(run)["finished"] == 2
+    config = TrainConfig.from_dict(curricula.read_state(run)["phases"][1]["config"])
+    assert config.dqn.eps_start == curricula.INIT_EPS_START and config.env.zone == "B"
+
+
+def test_a_curriculum_interrupted_mid_phase_resumes_to_the_same_networks(tmp_path, monkeypatch):
+    straight = _create(tmp_path / "straight", _tiny_curriculum())
+    straight.run(progress=False, echo=lambda _: None)
+
+    split = _create(tmp_path / "split", _tiny_curriculum())
+    real_step, calls = Trainer.step, {"n": 0}
+
+    def step(self):
+        if self.config.env.zone == "B":
+            calls["n"] += 1
+            if calls["n"] == 30:
+                raise KeyboardInterrupt  # what Ctrl-C does to the loop
+        return real_step(self)
+
+    monkeypatch.setattr(Trainer, "step", step)
+    summary = split.run(progress=False, echo=lambda _: None)
+    assert summary["interrupted"] and summary["phase"] == "second"
+    assert curricula.read_state(tmp_path / "split")["finished"] == 1
+    monkeypatch.setattr(Trainer, "step", real_step)
+    resumed = CurriculumRun.open(tmp_path / "split")
+    assert not resumed.run(progress=False, echo=lambda _: None)["interrupted"]
+
+    for name in ("1-first/latest.pt", "2-second/latest.pt", "best.pt"):
+        a = load_checkpoint(tmp_path / "straight" / name)["model"]
+        b = load_checkpoint(tmp_path / "split" / name)["model"]
+        for key in a:
+            torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+
+
+def test_the_plain_command_trains_the_curriculum_and_eval_takes_the_folder(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY_TOML)
+    run = tmp_path / "run"
+    runner = CliRunner()
+    args = ["train", "--arena", "wobbles", "--zone", "D", "--episodes", "6", "--quiet"]
+    result = runner.invoke(main, [*args, "--config", str(config), "--run-dir", str(run)])
+    assert result.exit_code == 0, result.output
+    assert "curriculum: AB (zone A,B, 2 episodes) -> D (zone D, 4 episodes)" in result.output
+    assert "compute: fp32" in result.output
+    assert (run / "1-AB" / "metrics.csv").is_file() and (run / "best.pt").is_file()
+    result = runner.invoke(main, ["eval", str(run), "--episodes", "2"])
+    assert result.exit_code == 0, result.output
+    assert "best.pt on wobbles zone D" in result.output
+    result = runner.invoke(main, ["plot", str(run), "--out", str(tmp_path / "plots")])
+    assert result.exit_code == 0 and (tmp_path / "plots" / "success.png").is_file()
+    result = runner.invoke(main, ["train", "--resume", str(run)])
+    assert result.exit_code == 0 and "2 of 2 phases finished" in result.output
+    again = runner.invoke(main, [*args, "--config", str(config), "--run-dir", str(run)])
+    assert again.exit_code == 2 and "holds a run already" in again.output
+
+    alone = tmp_path / "alone"
+    result = runner.invoke(
+        main, [*args, "--no-curriculum", "--config", str(config), "--run-dir", str(alone)]
+    )
+    assert result.exit_code == 0, result.output
+    assert (alone / "metrics.csv").is_file() and not (alone / "curriculum.toml").exists()
+    off = tmp_path / "off.toml"
+    off.write_text("[curriculum]\nenabled = false\n")
+    result = runner.invoke(
+        main,
+        [*args, "--config", str(config), "--config", str(off), "--run-dir", str(tmp_path / "o")],
+    )
+    assert result.exit_code == 0 and (tmp_path / "o" / "metrics.csv").is_file()
