@@ -30,20 +30,21 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
-# The main job on a built-in default: a short training on Wobbles zone A, then its evaluation
-# beside the reactive baseline, a replay and the paper's figures, all under runs/demo/. It
-# evaluates best.pt, the network that training's greedy validation episodes picked.
+# The main job on a built-in default: the protocol's pretraining on Wobbles zones A and B (300
+# episodes, the built-in curriculum of --zone A,B), a replay GIF and the paper's figures, then
+# best.pt (picked by validation) beside the reactive and random baselines on 200 held-out
+# episodes of zone B, whose short walls the reactive baseline (it follows the gap) never passes.
+# All under runs/demo/.
 DEMO := runs/demo
+DEMO_EPISODES ?=
 demo: $(STAMP)
-	rm -rf $(DEMO)/train
-	$(BIN)/quaddqn train --arena wobbles --zone A --episodes $(DEMO_EPISODES) --run-dir $(DEMO)/train
-	$(BIN)/quaddqn eval $(DEMO)/train/best.pt --episodes 200 --json $(DEMO)/eval.json
-	$(BIN)/quaddqn eval --policy reactive --arena wobbles --zone A --episodes 200 --json $(DEMO)/reactive.json
-	$(BIN)/quaddqn replay $(DEMO)/train/best.pt --out $(DEMO)/episode.gif
+	rm -rf $(DEMO)
+	$(BIN)/quaddqn train --arena wobbles --zone A,B $(if $(DEMO_EPISODES),--episodes $(DEMO_EPISODES)) --run-dir $(DEMO)/train
+	$(BIN)/quaddqn replay $(DEMO)/train --zone B --out $(DEMO)/episode.gif
 	$(BIN)/quaddqn plot $(DEMO)/train --out $(DEMO)/plots
 	$(BIN)/quaddqn arena show wobbles --out $(DEMO)/wobbles.png
-
-DEMO_EPISODES ?= 400
+	$(BIN)/quaddqn eval $(DEMO)/train --zone B --episodes 200 --baselines --json $(DEMO)/eval.json
+	@echo "replay: $(DEMO)/episode.gif   plots: $(DEMO)/plots/   map: $(DEMO)/wobbles.png"
 
 bench: $(STAMP)
 	$(BIN)/quaddqn bench render --json runs/bench/render.json

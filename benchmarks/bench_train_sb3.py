@@ -4,7 +4,9 @@ Both learn on the same env (``QuadNavEnv``, Wobbles zone A by default), in one p
 same threads, with the same network and settings:
 
 - quaddqn: :func:`quaddqn.bench.train.prepare` and :func:`~quaddqn.bench.train.measure`, the
-  default ``TrainConfig`` (4 drones in one ``NavVectorEnv``, bf16, channels-last);
+  default ``TrainConfig`` (4 drones in one ``NavVectorEnv``; precision, layout and threads as
+  :mod:`quaddqn.machine` resolves them here: bf16 where the CPU has it in hardware, else fp32;
+  channels-last; every core);
 - SB3: ``DQN("MultiInputPolicy")`` on ``make_vec_env(QuadNavEnv, n_envs=4)`` (a
   ``DummyVecEnv`` of 4 envs stepped in a Python loop, SB3's usual way), with quaddqn's
   ``QNetwork`` as its network: the features extractor is the QNetwork's convolutional trunk on
@@ -17,16 +19,20 @@ same threads, with the same network and settings:
 
 What differs, by design of each library: SB3's target is plain DQN (``max_a Q_target``: two
 forward passes a step) where quaddqn's is Double DQN (a third, ``argmax_a Q_online(s')``); SB3
-runs in float32 with NCHW tensors, quaddqn in bf16 (autocast's numbers; the weights cast to
-bf16 once a change, not at every forward pass) and channels-last, its first convolution
-(8x8, stride 4) run as the equal 2x2 stride-1 one on the frames' 4x4 space-to-depth
-(``--fp32`` adds a quaddqn run with both off, and the plain convolution); SB3 stores every
+runs in float32 with NCHW tensors, quaddqn in the precision resolved for the machine (bf16:
+autocast's numbers, the weights cast to bf16 once a change, not at every forward pass) and
+channels-last, its first convolution (8x8, stride 4) run as the equal 2x2 stride-1 one on the
+frames' 4x4 space-to-depth (``--forced`` adds quaddqn runs forced to fp32 and to bf16, both
+channels-last, so that the default can be set beside the faster of them); SB3 stores every
 observation twice (obs and next obs), quaddqn's memory each frame once; SB3 explores with one
 coin for all envs, quaddqn one per drone. Both collect untimed to learning starts, take 400
 more env steps untimed, then are timed in alternating rounds (so that other load on a shared
 machine falls on both alike)::
 
-    .venv/bin/python benchmarks/bench_train_sb3.py [--steps 2000] [--rounds 3] [--json FILE]
+    .venv/bin/python benchmarks/bench_train_sb3.py [--steps 2000] [--rounds 3] [--forced]
+        [--device cpu|cuda] [--json FILE]
+
+Both run on the same torch threads (the count the default resolves: every usable core).
 """
 
 from __future__ import annotations
@@ -46,7 +52,7 @@ from quaddqn.bench.train import WARMUP_STEPS, Timed, measure, prepare
 from quaddqn.env import QuadNavEnv
 
 
-def sb3_model(arena: str, zone: str, trainer, seed: int):
+def sb3_model(arena: str, zone: str, trainer, seed: int, device: str = "cpu"):
     """SB3's DQN with the settings of ``trainer``'s config and quaddqn's network."""
     from stable_baselines3 import DQN
     from stable_baselines3.common.env_util import make_vec_env
@@ -76,7 +82,7 @@ def sb3_model(arena: str, zone: str, trainer, seed: int):
             "normalize_images": False,
             "optimizer_kwargs": {"eps": cfg.dqn.adam_eps},
         },
-        device="cpu",
+        device=device,
         seed=seed,
     )
 
@@ -108,19 +114,29 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=2000, help="Env steps timed per round.")
     parser.add_argument("--rounds", type=int, default=3, help="Alternating timing rounds.")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--fp32", action="store_true", help="Also quaddqn in float32, NCHW.")
+    parser.add_argument(
+        "--forced", action="store_true", help="Also quaddqn forced to fp32 and to bf16."
+    )
+    parser.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     parser.add_argument("--json", type=Path, default=None, help="Also write figures here.")
     args = parser.parse_args()
 
     result: dict = {"arena": args.arena, "zone": args.zone, "steps_per_round": args.steps}
     result["load_avg_1min_before"] = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
-        runs = {"quaddqn": prepare(Path(tmp) / "q", args.arena, args.zone, args.seed)}
-        if args.fp32:
-            fp32 = {"bf16": False, "channels_last": False}
-            runs["quaddqn_fp32"] = prepare(Path(tmp) / "f", args.arena, args.zone, args.seed, fp32)
+        where = {"device": args.device}
+        runs = {"quaddqn": prepare(Path(tmp) / "q", args.arena, args.zone, args.seed, run=where)}
         trainer = runs["quaddqn"]
-        model = sb3_model(args.arena, args.zone, trainer, args.seed)
+        result["default_precision"] = trainer.config.dqn.precision
+        result["default_channels_last"] = trainer.config.dqn.channels_last
+        result["cpu"] = trainer.compute.cpu
+        if args.forced:
+            for precision in ("fp32", "bf16"):
+                forced = {"precision": precision, "channels_last": True}
+                runs[f"quaddqn_{precision}"] = prepare(
+                    Path(tmp) / precision, args.arena, args.zone, args.seed, forced, run=where
+                )
+        model = sb3_model(args.arena, args.zone, trainer, args.seed, args.device)
         model.learn(trainer.config.dqn.learning_starts + WARMUP_STEPS, log_interval=10**9)
         ours_params = sum(p.numel() for p in trainer.learner.online.parameters())
         sb3_params = sum(p.numel() for p in model.q_net.parameters())
@@ -147,6 +163,13 @@ def main() -> int:
             ratios = np.array(per_round[name]) / np.array(per_round["sb3"])
             result[f"{name}_over_sb3"] = result[f"{name}_steps_per_s"] / result["sb3_steps_per_s"]
             result[f"{name}_over_sb3_rounds"] = [round(float(r), 3) for r in ratios]
+    forced = [
+        result[f"quaddqn_{p}_steps_per_s"]
+        for p in ("fp32", "bf16")
+        if f"quaddqn_{p}_steps_per_s" in result
+    ]
+    if forced:
+        result["default_over_best_forced"] = result["quaddqn_steps_per_s"] / max(forced)
     result["threads"] = numba_threads()
     result["torch_threads"] = torch.get_num_threads()
     result["load_avg_1min_after"] = os.getloadavg()[0]

@@ -44,7 +44,9 @@ def load_policy(
     env_config = NavConfig.from_dict(env_data, source=f"{path.name}: config.env")
     dqn_config = DQNConfig.from_dict(config["dqn"], source=f"{path.name}: config.dqn")
     # The checkpoint's model is the greedy policy already (the average, if training kept one).
-    dqn_config = replace(dqn_config, policy_average=0.0)
+    # Its float32 weights fly in the precision this machine computes best (quaddqn.machine):
+    # a network trained in bf16 is not slowed down by emulated bf16 where the CPU lacks it.
+    dqn_config = replace(dqn_config, policy_average=0.0, precision="auto", channels_last=None)
     n_actions = len(ACTION_SETS[env_config.action_set].values_deg)
     learner = DQNLearner(n_actions, dqn_config, image_hw=(env_config.height, _width(env_config)))
     try:

@@ -1,6 +1,10 @@
 """Checkpoints: atomic save of a plain payload, and a safe load that never runs code.
 
-A checkpoint file is ``torch.save`` of ``{"format_version": int, "payload": dict}``. The payload
+A checkpoint file is ``torch.save`` of ``{"format_version": int, "payload": dict, "checksum":
+str}``: the checksum (BLAKE2b of every key, tensor and value of the payload, :func:`digest`) is
+checked on load, so that a flipped byte in a tensor's data, which ``torch.load`` would read
+without a word, is refused. Files of format version 1 (written before the checksum) still load,
+unchecked. The payload
 holds only tensors, plain Python types (``None``, ``bool``, ``int``, ``float``, ``str``, and
 ``list``/``tuple``/``dict`` of them; dict keys ``str`` or ``int``) and NumPy arrays, which are
 stored as tensors. :func:`save_checkpoint` checks that before it writes anything; loading uses
@@ -13,8 +17,10 @@ state, a dict of ints and strings) and :func:`torch_rng_state` (a uint8 tensor).
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
+import warnings
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -25,7 +31,8 @@ import torch
 from quaddqn.errors import QuaddqnError
 
 #: Version of the file layout; a file with a larger one was written by a newer quaddqn.
-FORMAT_VERSION = 1
+#: 2: with the payload's checksum; 1: without (still read).
+FORMAT_VERSION = 2
 
 _SCALARS = (type(None), bool, int, float, str)
 
@@ -71,7 +78,8 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
     """
     if not isinstance(payload, dict):
         raise TypeError(f"checkpoint payload must be a dict, got {type(payload).__name__}")
-    document = {"format_version": FORMAT_VERSION, "payload": _plain(payload, "payload")}
+    plain = _plain(payload, "payload")
+    document = {"format_version": FORMAT_VERSION, "payload": plain, "checksum": digest(plain)}
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -97,6 +105,33 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
         raise
     _fsync_dir(path.parent)
     return path
+
+
+def digest(payload: Any) -> str:
+    """A BLAKE2b digest of a plain payload: every dict key (in order), scalar and tensor
+    (dtype, shape and bytes) goes into it, so that any change to the data changes it."""
+    h = hashlib.blake2b(digest_size=16)
+
+    def feed(value: Any) -> None:
+        if isinstance(value, torch.Tensor):
+            t = value.detach().cpu().contiguous()
+            h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            if t.numel():
+                h.update(t.reshape(-1).view(torch.uint8).numpy().data)
+        elif isinstance(value, dict):
+            h.update(f"D{len(value)}".encode())
+            for key, item in value.items():
+                h.update(f"K{type(key).__name__}{key!r}".encode())
+                feed(item)
+        elif isinstance(value, list | tuple):
+            h.update(f"{'L' if isinstance(value, list) else 'U'}{len(value)}".encode())
+            for item in value:
+                feed(item)
+        else:
+            h.update(f"S{type(value).__name__}{value!r}".encode())
+
+    feed(payload)
+    return h.hexdigest()
 
 
 def _umask() -> int:
@@ -169,7 +204,9 @@ def load_checkpoint(
     if not path.is_file():
         raise QuaddqnError(f"{path}: no such checkpoint file")
     try:
-        document = torch.load(path, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():  # the refusal below is the one line a user sees
+            warnings.simplefilter("ignore")
+            document = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises several types for corrupt or unsafe files
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise QuaddqnError(
@@ -187,6 +224,8 @@ def load_checkpoint(
     payload = document.get("payload")
     if not isinstance(payload, dict):
         raise QuaddqnError(f"{path}: payload: missing; not a quaddqn checkpoint")
+    if version >= 2 and document.get("checksum") != digest(payload):
+        raise QuaddqnError(f"{path}: checksum: the payload does not match it; the file is corrupt")
     for key in required:
         if key not in payload:
             raise QuaddqnError(f"{path}: {key}: missing from the checkpoint")

@@ -394,16 +394,23 @@ def _checkpoint(path: Path | None) -> Path | None:
     show_default=True,
     help="Take a random action with this probability (DQN's evaluation used 0.05); 0: greedy.",
 )
+@click.option(
+    "--baselines",
+    is_flag=True,
+    help="Also fly the reactive and random baselines on the same episodes; print a table of all.",
+)
 def evaluate(
-    ckpt, policy, arena, zone, episodes, seed, json_path, record_dir, num_envs, epsilon
+    ckpt, policy, arena, zone, episodes, seed, json_path, record_dir, num_envs, epsilon, baselines
 ) -> None:
     """Evaluate checkpoint CKPT (a .pt file or a run folder: its best.pt), or --policy, on
     held-out episodes."""
     import json
 
     from quaddqn.bench import write_json
-    from quaddqn.evaluate import format_table, run_episodes, summarise
+    from quaddqn.evaluate import format_comparison, format_table, run_episodes, summarise
 
+    if baselines and ckpt is None:
+        raise QuaddqnError("--baselines: compares a checkpoint with the baselines; give CKPT")
     if json_path is not None:
         _writable(json_path, "--json")
     if record_dir is not None:
@@ -418,8 +425,23 @@ def evaluate(
     noise = f", epsilon {epsilon:g}" if epsilon > 0 else ""
     click.echo(f"{who} on {config.arena} zone {config.zone or 'default'}, seed {seed}{noise}")
     click.echo(format_table(summary))
+    document = {**summary, "rows": rows}
+    if baselines:
+        import numpy as np
+
+        from quaddqn.policies import make_policy
+
+        table = {"network": summary}
+        for name in ("reactive", "random"):
+            baseline = make_policy(name, config, np.random.default_rng(seed))
+            table[name] = summarise(
+                run_episodes(config, baseline, episodes, seed=seed, num_envs=num_envs)
+            )
+        document["baselines"] = {name: table[name] for name in ("reactive", "random")}
+        click.echo(f"\nthe same {episodes} episodes, beside the baselines:")
+        click.echo(format_comparison(table))
     if json_path is not None:
-        write_json(json.loads(json.dumps({**summary, "rows": rows}, default=str)), json_path)
+        write_json(json.loads(json.dumps(document, default=str)), json_path)
         click.echo(f"wrote {json_path}")
 
 

@@ -220,13 +220,22 @@ def _new_recording(env: NavVectorEnv, i: int) -> Recording:
 
 def format_table(summary: dict) -> str:
     """A small plain-text table of a summary (per zone if it has several)."""
-    cols = SUMMARY_KEYS
-    head = ["zone"] + [c.replace("_rate", "").replace("mean_", "") for c in cols]
-    lines = [head]
     groups = dict(summary.get("by_zone", {}))
     groups["all"] = summary
-    for zone, s in groups.items():
-        cells = [zone]
+    return _table("zone", groups)
+
+
+def format_comparison(summaries: dict[str, dict]) -> str:
+    """A table of several policies' summaries on the same episodes, a row each."""
+    return _table("policy", summaries)
+
+
+def _table(label: str, groups: dict[str, dict]) -> str:
+    cols = SUMMARY_KEYS
+    head = [label] + [c.replace("_rate", "").replace("mean_", "") for c in cols]
+    lines = [head]
+    for name, s in groups.items():
+        cells = [name]
         for c in cols:
             v = s.get(c)
             if v is None:

@@ -186,3 +186,44 @@ def test_saved_checkpoints_are_readable_like_any_new_file(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~mask
+
+
+def test_a_flipped_byte_in_a_tensor_is_refused(tmp_path):
+    # torch.load reads a flipped byte inside a tensor's data without a word: the checksum sees it.
+    path = save_checkpoint(tmp_path / "c.pt", {"model": {"w": torch.full((64,), 1.5)}})
+    raw = bytearray(path.read_bytes())
+    at = raw.find(np.float32(1.5).tobytes() * 4)
+    assert at > 0
+    raw[at + 1] ^= 0x10
+    path.write_bytes(bytes(raw))
+    assert torch.load(path, weights_only=True)["payload"]["model"]["w"][0] != 1.5  # it loads
+    with pytest.raises(QuaddqnError, match=r"c\.pt: checksum: .*corrupt"):
+        load_checkpoint(path)
+
+
+def test_a_checkpoint_written_before_the_checksum_still_loads(tmp_path):
+    path = tmp_path / "old.pt"
+    torch.save({"format_version": 1, "payload": {"model": {"w": torch.ones(2)}}}, path)
+    assert torch.equal(load_checkpoint(path)["model"]["w"], torch.ones(2))
+
+
+def test_a_refusal_is_one_line_on_stderr_with_exit_code_2(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "evil.pt"
+    path.write_bytes(pickle.dumps({"format_version": 1, "payload": {}}, protocol=2))
+    flipped = save_checkpoint(tmp_path / "flip.pt", {"kind": "x", "w": torch.full((64,), 1.5)})
+    raw = bytearray(flipped.read_bytes())
+    raw[raw.find(np.float32(1.5).tobytes() * 4) + 2] ^= 0x01
+    flipped.write_bytes(bytes(raw))
+    for bad in (path, flipped):
+        done = subprocess.run(
+            [sys.executable, "-m", "quaddqn.cli", "eval", str(bad)],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        assert done.returncode == 2
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"quaddqn: error: {bad}"), done.stderr

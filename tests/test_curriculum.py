@@ -55,7 +55,7 @@ def test_the_built_in_curricula():
     d = _wobbles("D")
     assert [(p.name, p.zone, p.episodes) for p in d.phases] == [("AB", "A,B", 300), ("D", "D", 700)]
     assert [p.zone for p in _wobbles("all").phases] == ["A,B", "D", "all"]
-    assert _wobbles("A") is None and _wobbles("A,B") is None
+    assert _wobbles("A") is None and [p.zone for p in _wobbles("A,B").phases] == ["A,B"]
     blocks = builtin(builtin_dir() / "blocks.toml", "goals")
     assert [p.zone for p in blocks.phases] == ["avoid", "goals"]
 

@@ -486,3 +486,33 @@ def test_truncation_drops_a_row_a_kill_left_half_written(tmp_path):
     path.write_text(whole + "100,1800,0.7\n" + "4")  # a cut row, then a cut episode number
     _truncate_csv(path, VALIDATION_COLUMNS, 100)
     assert path.read_text() == whole
+
+
+def test_the_speed_choices_learn_what_the_plain_learner_learns(tmp_path):
+    # The layout (channels-last convolutions, the first on space-to-depth frames) and the
+    # thread count are speed choices made per machine: a short run's losses with them equal,
+    # to float32 rounding, those of the plain NCHW learner on one thread.
+    from dataclasses import replace
+
+    losses = {}
+    for name, channels_last, threads in (("plain", False, 1), ("fast", True, 2)):
+        config = tiny_config(160)
+        config = replace(
+            config,
+            dqn=replace(config.dqn, precision="fp32", channels_last=channels_last),
+            run=replace(config.run, threads=threads),
+        )
+        trainer = Trainer(config, tmp_path / name, seed=1)
+        trainer.start()
+        update, record = trainer.learner.update, []
+
+        def logged(batch, update=update, record=record):
+            out = update(batch)
+            record.append(out["td_loss"])
+            return out
+
+        trainer.learner.update = logged
+        trainer.run(progress=False)
+        losses[name] = record
+    assert len(losses["plain"]) == len(losses["fast"]) >= 20
+    np.testing.assert_allclose(losses["fast"], losses["plain"], rtol=1e-4)

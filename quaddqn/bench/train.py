@@ -66,12 +66,15 @@ def prepare(
     seed: int = 0,
     dqn: dict | None = None,
     warmup_steps: int = WARMUP_STEPS,
+    run: dict | None = None,
 ) -> Trainer:
     """A default trainer on ``arena``'s ``zone`` in ``run_dir``, ``warmup_steps`` env steps past
-    learning starts; ``dqn`` changes learner settings (e.g. ``{"precision": "fp32"}``)."""
+    learning starts; ``dqn`` changes learner settings (e.g. ``{"precision": "fp32"}``), ``run``
+    the run's (e.g. ``{"device": "cuda"}``)."""
     data = TrainConfig().to_dict()
     data["env"] = {**data["env"], "arena": arena}
     data["dqn"] = {**data["dqn"], **(dqn or {})}
+    data["run"] = {**data["run"], **(run or {})}
     if zone is not None:
         data["env"]["zone"] = zone
     trainer = Trainer(TrainConfig.from_dict(data, source="bench train"), run_dir, seed=seed)
