@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 import warnings
 from collections.abc import Iterable
 from pathlib import Path
@@ -29,6 +28,7 @@ import numpy as np
 import torch
 
 from quaddqn.errors import QuaddqnError
+from quaddqn.files import atomic_write
 
 #: Version of the file layout; a file with a larger one was written by a newer quaddqn.
 #: 2: with the payload's checksum; 1: without (still read).
@@ -70,8 +70,8 @@ def _plain(value: Any, key: str) -> Any:
 def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
     """Write ``payload`` to ``path`` atomically: a reader sees the old file or the new, whole.
 
-    The file is written to a temporary file in the same folder, flushed and fsynced, then moved
-    over ``path`` with ``os.replace``. Raises ``TypeError`` (before writing) if the payload holds
+    The file is written as :func:`quaddqn.files.atomic_write` writes (a temporary file, fsync,
+    rename, fsync of the folder). Raises ``TypeError`` (before writing) if the payload holds
     anything but tensors, NumPy arrays and plain types, and
     :class:`~quaddqn.errors.QuaddqnError` naming ``path`` if the write fails (a full disk, a
     read-only folder); the file already at ``path`` is then left as it was. Returns the path.
@@ -81,29 +81,12 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
     plain = _plain(payload, "payload")
     document = {"format_version": FORMAT_VERSION, "payload": plain, "checksum": digest(plain)}
     path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as exc:
-        raise QuaddqnError(f"{path}: cannot write the checkpoint: {_reason(exc)}") from None
-    probe = None
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            probe = _WriteProbe(handle)
+    with atomic_write(path, action="cannot write the checkpoint") as handle:
+        probe = _WriteProbe(handle)
+        try:
             torch.save(document, probe)
-            handle.flush()
-            os.fsync(handle.fileno())
-            # mkstemp makes the file private (0600); give it the permissions of any new file.
-            os.fchmod(handle.fileno(), 0o666 & ~_umask())
-        os.replace(tmp_name, path)
-    except (OSError, RuntimeError) as exc:
-        Path(tmp_name).unlink(missing_ok=True)
-        cause = probe.error if probe is not None and probe.error is not None else exc
-        raise QuaddqnError(f"{path}: cannot write the checkpoint: {_reason(cause)}") from None
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
+        except RuntimeError as exc:  # torch reports a failed write (a full disk) without its cause
+            raise (probe.error or OSError(0, first_line(exc))) from None
     return path
 
 
@@ -132,12 +115,6 @@ def digest(payload: Any) -> str:
 
     feed(payload)
     return h.hexdigest()
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
@@ -169,26 +146,6 @@ class _WriteProbe:
 
     def flush(self) -> None:
         self.handle.flush()
-
-
-def _reason(exc: BaseException) -> str:
-    if isinstance(exc, OSError) and exc.strerror:
-        return exc.strerror
-    return first_line(exc)
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make the rename durable (POSIX); a no-op where folders cannot be opened."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def load_checkpoint(

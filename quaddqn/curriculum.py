@@ -215,9 +215,9 @@ def read_state(run_dir: Path) -> dict:
 def write_state(run_dir: Path, state: dict) -> None:
     import tomli_w
 
-    from quaddqn.train import write_text_atomic
+    from quaddqn.files import write_text
 
-    write_text_atomic(Path(run_dir) / CURRICULUM_FILE, tomli_w.dumps(state))
+    write_text(Path(run_dir) / CURRICULUM_FILE, tomli_w.dumps(state))
 
 
 class CurriculumRun:

@@ -13,7 +13,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
 
 from quaddqn.arena import Arena, Zone  # noqa: E402
-from quaddqn.errors import QuaddqnError  # noqa: E402
+from quaddqn.files import atomic_write  # noqa: E402
 from quaddqn.scene import KIND_BOX, Scene  # noqa: E402
 
 OBSTACLE_COLOR = "#555555"
@@ -101,13 +101,8 @@ def draw_map(arena: Arena, zones: list[str], out: Path) -> None:
 
 def save_figure(fig: plt.Figure, out: Path) -> None:
     """Save ``fig`` as PNG atomically (write a temporary file, then rename) and close it."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
     try:
-        fig.savefig(tmp, dpi=110, format="png")
-        tmp.replace(out)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise QuaddqnError(f"{out}: cannot write: {exc.strerror}") from None
+        with atomic_write(out) as handle:
+            fig.savefig(handle, dpi=110, format="png")
     finally:
         plt.close(fig)

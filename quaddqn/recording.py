@@ -8,7 +8,6 @@ reward. Files load with ``allow_pickle=False``: a recording from a stranger is d
 from __future__ import annotations
 
 import math
-import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from quaddqn.errors import QuaddqnError
+from quaddqn.files import atomic_write
 from quaddqn.scene import Scene
 
 RECORDING_VERSION = 1
@@ -54,8 +54,6 @@ class Recording:
     def save(self, path: Path) -> Path:
         """Write the recording to ``path`` (``.npz``) atomically."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
         arrays = {
             "version": np.array(RECORDING_VERSION),
             "bounds": self.scene.bounds,
@@ -74,13 +72,8 @@ class Recording:
             "actions": np.array(self.actions),
             "rewards": np.array(self.rewards),
         }
-        try:
-            with open(tmp, "wb") as handle:
-                np.savez_compressed(handle, **arrays)
-            os.replace(tmp, path)
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise QuaddqnError(f"{path}: cannot write: {exc.strerror}") from None
+        with atomic_write(path) as handle:
+            np.savez_compressed(handle, **arrays)
         return path
 
     @classmethod

@@ -16,7 +16,6 @@ whose score over both sets of episodes together is highest (``confirmation.csv``
 
 from __future__ import annotations
 
-import csv
 import io
 import logging
 from collections.abc import Callable
@@ -28,6 +27,7 @@ import numpy as np
 from quaddqn.checkpoint import load_checkpoint, save_checkpoint
 from quaddqn.env import NavConfig
 from quaddqn.evaluate import Policy, run_episodes, summarise
+from quaddqn.files import csv_writer
 
 logger = logging.getLogger(__name__)
 
@@ -183,7 +183,7 @@ class Candidates:
             return None, ""
         winner = max(results, key=lambda r: (r["score"], r["entry"]["episode"]))
         out = io.StringIO()
-        table = csv.DictWriter(out, fieldnames=[*CONFIRMATION_COLUMNS, *zone_columns(zones)])
+        table = csv_writer(out, [*CONFIRMATION_COLUMNS, *zone_columns(zones)])
         table.writeheader()
         for r in sorted(results, key=lambda r: r["entry"]["episode"]):
             table.writerow(

@@ -28,7 +28,6 @@ A run folder holds:
 from __future__ import annotations
 
 import csv
-import io
 import logging
 import math
 import os
@@ -48,7 +47,7 @@ except ImportError:  # not POSIX: run folders go unlocked
     fcntl = None
 
 from quaddqn import config as configs
-from quaddqn import machine
+from quaddqn import files, machine
 from quaddqn.agent import POLICY_KIND, load_policy
 from quaddqn.checkpoint import (
     first_line,
@@ -201,17 +200,6 @@ def _drop_none(value: Any) -> Any:
     return value
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file and a rename."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise QuaddqnError(f"{path}: cannot write: {exc.strerror}") from None
-
-
 def save_config(config: TrainConfig, path: Path, compute: Compute | None = None) -> None:
     """Write the resolved configuration as TOML, with the machine's choices as ``[machine]``."""
     import tomli_w
@@ -219,7 +207,7 @@ def save_config(config: TrainConfig, path: Path, compute: Compute | None = None)
     data = config.to_dict()
     if compute is not None:
         data["machine"] = compute.to_dict()
-    write_text_atomic(path, tomli_w.dumps(data))
+    files.write_text(path, tomli_w.dumps(data))
 
 
 def resolve_compute(config: TrainConfig) -> tuple[TrainConfig, Compute]:
@@ -357,9 +345,9 @@ class Trainer:
             ) from None
         self.lock()
         save_config(self.config, self.run_dir / "config.toml", self.compute)
-        write_text_atomic(self.run_dir / "metrics.csv", ",".join(METRIC_COLUMNS) + "\n")
+        files.write_text(self.run_dir / "metrics.csv", files.csv_text(METRIC_COLUMNS, []))
         columns = self._validation_columns()
-        write_text_atomic(self.run_dir / "validation.csv", ",".join(columns) + "\n")
+        files.write_text(self.run_dir / "validation.csv", files.csv_text(columns, []))
         self.obs, _ = self.env.reset(seed=self.seed * 1000)
         self.memory.start(self.obs["depth"], self.obs["goal"])
 
@@ -574,7 +562,7 @@ class Trainer:
         except OSError as exc:
             writer.close()
             raise QuaddqnError(f"{metrics_path}: cannot write: {exc.strerror}") from None
-        table = csv.DictWriter(metrics, fieldnames=METRIC_COLUMNS, extrasaction="ignore")
+        table = files.csv_writer(metrics, METRIC_COLUMNS)
         total = self.config.run.episodes or None
         bar = tqdm(
             total=total, initial=self.episodes, disable=not progress, unit="ep", dynamic_ncols=True
@@ -701,11 +689,7 @@ class Trainer:
         }
         path = self.run_dir / "validation.csv"
         columns = _csv_header(path) or VALIDATION_COLUMNS  # an older run's file: its own header
-        try:
-            with open(path, "a", newline="") as out:
-                csv.DictWriter(out, fieldnames=columns, extrasaction="ignore").writerow(row)
-        except OSError as exc:
-            raise QuaddqnError(f"{path}: cannot write: {exc.strerror}") from None
+        files.append_csv_row(path, columns, row)
         if writer is not None:
             for key in ("success_rate", "collision_rate", "mean_return"):
                 writer.add_scalar(f"validation/{key}", summary[key], self.global_step)
@@ -740,7 +724,7 @@ class Trainer:
 
         best, table = self.candidates.confirm(fly, self._has_goal(), self.zone_names)
         if best is not None:
-            write_text_atomic(self.run_dir / "confirmation.csv", table)
+            files.write_text(self.run_dir / "confirmation.csv", table)
             save_checkpoint(self.run_dir / "best.pt", best)
         self.confirmed_at = self.episodes
         elapsed = time.perf_counter() - started
@@ -856,13 +840,11 @@ def _truncate_csv(path: Path, columns: tuple[str, ...], last_episode: int) -> No
     """Keep the header and the rows whose first column is at most ``last_episode`` (rows written
     after the checkpoint are redone by the resumed run)."""
     if not path.is_file():
-        write_text_atomic(path, ",".join(columns) + "\n")
+        files.write_text(path, files.csv_text(columns, []))
         return
-    lines = path.read_text().splitlines(keepends=True)
-    buffer = io.StringIO()
-    buffer.writelines(lines[:1])
-    buffer.writelines(line for line in lines[1:] if _row_through(line, columns, last_episode))
-    write_text_atomic(path, buffer.getvalue())
+    lines = list(files.csv_lines(path))  # one line ending, whatever an older run wrote
+    kept = lines[:1] + [line for line in lines[1:] if _row_through(line, columns, last_episode)]
+    files.write_text(path, "".join(kept))
 
 
 def _row_through(line: str, columns: tuple[str, ...], last_episode: int) -> bool:

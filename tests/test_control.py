@@ -226,12 +226,15 @@ def _rollout(seed: int, n: int = 16):
 
 
 def test_same_seed_same_rollout_on_one_and_two_threads():
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("NUMBA_NUM_THREADS=1: Numba has no second thread to compare with")
     before = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
         one = _rollout(8)
         again = _rollout(8)
-        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(2)
+        assert numba.get_num_threads() == 2
         two = _rollout(8)
     finally:
         numba.set_num_threads(before)

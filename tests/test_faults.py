@@ -27,6 +27,7 @@ import torch
 from click.testing import CliRunner
 
 import quaddqn.checkpoint as checkpoint
+import quaddqn.files as files
 from quaddqn.agent import load_policy
 from quaddqn.checkpoint import load_checkpoint
 from quaddqn.cli import main
@@ -159,7 +160,7 @@ def _fail_mkstemp(*args, **kwargs):
     [
         (checkpoint.os, "fdopen", _disk_full_after(4096), "No space left on device"),
         (checkpoint.os, "replace", _fail_replace, "No space left on device"),
-        (checkpoint.tempfile, "mkstemp", _fail_mkstemp, "Read-only file system"),
+        (files.tempfile, "mkstemp", _fail_mkstemp, "Read-only file system"),
     ],
     ids=["disk-full-mid-write", "disk-full-at-rename", "read-only-folder"],
 )
@@ -193,15 +194,29 @@ def test_a_failed_write_from_the_cli_is_one_line_exit_2(run_copy, monkeypatch):
     assert _resume_step(run_copy) == 96
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
-def test_a_read_only_run_folder_is_one_line_and_keeps_the_checkpoint(run_copy):
+def test_a_read_only_run_folder_is_one_line_and_keeps_the_checkpoint(run_copy, monkeypatch):
     trainer = resume(run_copy, steps=200)
-    os.chmod(run_copy, 0o555)
+    if os.geteuid() == 0:
+        # Root writes into a folder without write bits: refuse at the OS call instead, as the
+        # kernel refuses anyone else (EACCES on creating the temporary file in the folder).
+        real = files.tempfile.mkstemp
+
+        def refuse(*args, dir=None, **kwargs):
+            if dir is not None and Path(dir) == run_copy:
+                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES))
+            return real(*args, dir=dir, **kwargs)
+
+        monkeypatch.setattr(files.tempfile, "mkstemp", refuse)
+    else:
+        os.chmod(run_copy, 0o555)
     try:
-        with pytest.raises(QuaddqnError, match=r"resume\.pt: cannot write the checkpoint: "):
+        with pytest.raises(
+            QuaddqnError, match=r"resume\.pt: cannot write the checkpoint: Permission denied"
+        ):
             trainer.save()
     finally:
         os.chmod(run_copy, 0o755)
+        monkeypatch.undo()
     assert _resume_step(run_copy) == 96
 
 
@@ -441,10 +456,14 @@ def test_stale_temporaries_of_a_killed_save_are_removed_on_resume(run_copy):
     assert _resume_step(run_copy) == 96
 
 
-def test_tempfile_module_is_the_one_checkpoint_uses():
-    # The read-only case above patches checkpoint.tempfile.mkstemp; make sure that is the real
-    # module (a refactor to another API would make that test vacuous).
-    assert checkpoint.tempfile is tempfile
+def test_tempfile_module_is_the_one_the_writes_use():
+    # The read-only cases above patch files.tempfile.mkstemp; make sure that is the real module
+    # and the one every atomic write goes through (a refactor to another API would make those
+    # tests vacuous).
+    import inspect
+
+    assert files.tempfile is tempfile
+    assert "atomic_write" in inspect.getsource(checkpoint.save_checkpoint)
 
 
 # ---------------------------------------------------------------- non-finite physics

@@ -114,11 +114,19 @@ def test_bad_input_is_one_line_naming_the_flag_or_file(places, monkeypatch, args
     assert not (places["root"] / "runs").exists()
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
-def test_a_read_only_output_folder_is_refused_before_the_work(tmp_path):
+def test_a_read_only_output_folder_is_refused_before_the_work(tmp_path, monkeypatch):
     folder = tmp_path / "ro"
     folder.mkdir()
     folder.chmod(0o555)
+    if os.geteuid() == 0:  # root may write anywhere: the OS call answers as for anyone else
+        real = os.access
+
+        def access(path, mode, *args, **kwargs):
+            if Path(path) == folder and mode & os.W_OK:
+                return False
+            return real(path, mode, *args, **kwargs)
+
+        monkeypatch.setattr(os, "access", access)
     try:
         line = _one_line_error(
             _invoke(["eval", "--policy", "random", "--json", str(folder / "x.json")])
@@ -222,7 +230,7 @@ HOSTILE = [
     ("truncated", "not a readable quaddqn checkpoint"),
     ("random-bytes", "not a readable quaddqn checkpoint"),
     ("empty", "not a readable quaddqn checkpoint"),
-    ("newer-version", "format_version: 2 is newer than this quaddqn reads (1)"),
+    ("newer-version", "format_version: 3 is newer than this quaddqn reads (2)"),
     ("code-on-load-torch", "not a readable quaddqn checkpoint"),
     ("code-on-load-pickle", "not a readable quaddqn checkpoint"),
     ("other-shape", "does not fit"),

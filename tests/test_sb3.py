@@ -35,8 +35,10 @@ def test_updates_per_env_step_match(vec_env, train_freq, vec_steps, gradient_ste
     model = make_dqn(vec_env, config, seed=0)
     assert model.train_freq.frequency == vec_steps
     assert model.gradient_steps == gradient_steps
-    # updates per env step are the same: gradient_steps / (vec_steps * n_envs) = 1 / train_freq
-    assert gradient_steps / (vec_steps * vec_env.num_envs) == 1 / train_freq
+    # The model's own updates per env step equal quaddqn's 1 / train_freq (its frequency in
+    # vec steps of num_envs env steps each, its gradient steps per round).
+    per_env_step = model.gradient_steps / (model.train_freq.frequency * model.n_envs)
+    assert per_env_step == 1 / train_freq
 
 
 def test_epsilon_schedule_over_env_steps(vec_env):

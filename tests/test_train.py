@@ -83,6 +83,21 @@ def test_resumed_run_matches_an_uninterrupted_one(tmp_path, average):
         tmp_path / "split" / "metrics.csv"
     )
     np.testing.assert_array_equal(straight.env.sim.state, second.env.sim.state)
+    for name in ("metrics.csv", "validation.csv"):  # one line ending, appends and resume alike
+        assert b"\r" not in (tmp_path / "split" / name).read_bytes()
+
+
+def test_resume_gives_an_older_run_s_csv_files_one_line_ending(tmp_path):
+    first = Trainer(tiny_config(160), tmp_path / "run", seed=3)
+    first.start()
+    first.run(progress=False)
+    metrics = tmp_path / "run" / "metrics.csv"
+    lines = metrics.read_text().splitlines()
+    # What runs written before the fix hold: a \n header, \r\n rows.
+    metrics.write_bytes((lines[0] + "\n" + "".join(x + "\r\n" for x in lines[1:])).encode())
+    resume(tmp_path / "run", steps=240).run(progress=False)
+    data = metrics.read_bytes()
+    assert b"\r" not in data and data.decode().splitlines()[: len(lines)] == lines
 
 
 def test_run_folder_holds_config_metrics_checkpoints_and_tensorboard(tmp_path):

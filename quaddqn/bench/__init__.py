@@ -8,10 +8,9 @@ writes it with ``--json``. Figures are throughputs; compare them only within one
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
-from quaddqn.errors import QuaddqnError
+from quaddqn.files import write_text
 
 
 def numba_threads() -> int:
@@ -32,12 +31,4 @@ def report(result: dict, json_path: Path | None = None, echo=print) -> None:
 
 def write_json(result: dict, path: Path) -> None:
     """Write ``result`` to ``path`` atomically."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(json.dumps(result, indent=2) + "\n")
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise QuaddqnError(f"{path}: --json: cannot write: {exc.strerror}") from None
+    write_text(Path(path), json.dumps(result, indent=2) + "\n", action="--json: cannot write")
