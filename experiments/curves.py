@@ -19,15 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from quaddqn.maps import save_figure
-from quaddqn.plots import plt, read_metrics, read_validation
-
-
-def rolling(values: np.ndarray, window: int) -> np.ndarray:
-    """Mean of the last ``window`` values at each index (fewer at the start)."""
-    sums = np.cumsum(np.insert(values.astype(float), 0, 0.0))
-    idx = np.arange(1, len(values) + 1)
-    lo = np.maximum(idx - window, 0)
-    return (sums[idx] - sums[lo]) / (idx - lo)
+from quaddqn.plots import plt, read_metrics, read_validation, rolling_mean
 
 
 def main() -> int:
@@ -57,13 +49,13 @@ def main() -> int:
         episodes = np.arange(1, sum(len(s) for s in success) + 1)
         ax.plot(
             episodes,
-            rolling(np.concatenate(success), args.window),
+            rolling_mean(np.concatenate(success), args.window),
             color=color,
             label=f"{folder.name} success",
         )
         ax.plot(
             episodes,
-            rolling(np.concatenate(collision), args.window),
+            rolling_mean(np.concatenate(collision), args.window),
             color=color,
             linestyle="--",
             alpha=0.6,

@@ -325,13 +325,13 @@ def epsilon_greedy(act, n_actions: int, epsilon: float, seed: int):
     whatever ``act`` chose), so an evaluation with the same flags repeats exactly."""
     import numpy as np
 
+    from quaddqn import schedules
+
     rng = np.random.default_rng([seed, 0x5EED])
 
     def noisy(obs):
-        actions = np.asarray(act(obs), dtype=np.int64)
-        explore = rng.random(len(actions)) < epsilon
-        random_actions = rng.integers(0, n_actions, size=len(actions))
-        return np.where(explore, random_actions, actions)
+        chosen = act(obs)  # every call, as a stateful policy expects
+        return schedules.epsilon_greedy(lambda: chosen, len(chosen), n_actions, epsilon, rng)
 
     return noisy
 

@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from quaddqn.errors import QuaddqnError
+from quaddqn.schedules import epsilon_greedy
 
 #: Convolutions of the trunk: (out channels, kernel, stride).
 CONV_LAYERS = ((32, 8, 4), (64, 4, 2), (64, 3, 1), (64, 3, 1))
@@ -434,13 +435,11 @@ class DQNLearner:
         Draws exactly ``N`` uniforms and ``N`` random actions from ``rng`` on every call, whatever
         ``epsilon`` is, so the stream of random numbers does not depend on the Q-values.
         """
-        n = len(obs["depth"])
-        explore = rng.random(n) < epsilon
-        random_actions = rng.integers(0, self.n_actions, size=n)
-        if explore.all():
-            return random_actions.astype(np.int64)
-        greedy = self.q_values(obs).argmax(axis=1)
-        return np.where(explore, random_actions, greedy).astype(np.int64)
+
+        def greedy() -> np.ndarray:
+            return self.q_values(obs).argmax(axis=1)
+
+        return epsilon_greedy(greedy, len(obs["depth"]), self.n_actions, epsilon, rng)
 
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         """One gradient step on a batch from the replay memory; returns ``td_loss`` and

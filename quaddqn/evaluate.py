@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from quaddqn.env import NavConfig, NavVectorEnv, euler_angles
+from quaddqn.episodes import EpisodeStats
 from quaddqn.recording import Recording
 from quaddqn.scene import Scene
 from quaddqn.seeds import eval_seed
@@ -57,7 +58,8 @@ def run_episodes(
     slot_episode = np.full(n, -1, dtype=np.int64)
     next_episode = 0
     rows: dict[int, dict] = {}
-    stats = [_Stats() for _ in range(n)]
+    stats = EpisodeStats(n, sim.actions.values_deg)
+    returns = np.zeros(n)
     recordings: list[Recording | None] = [None] * n
     obs = None
 
@@ -74,7 +76,8 @@ def run_episodes(
                 seeds[i] = reset_seed(episodes + int(i))  # idle slot: keep it sane
         new_obs, _ = env.reset(seed=seeds, options={"reset_mask": mask})
         for i in np.flatnonzero(mask):
-            stats[i] = _Stats()
+            stats.clear(int(i))
+            returns[i] = 0.0
             if record_dir is not None and slot_episode[i] >= 0:
                 recordings[i] = _new_recording(env, int(i))
         return new_obs
@@ -83,17 +86,13 @@ def run_episodes(
     while len(rows) < episodes:
         actions = np.asarray(policy(obs), dtype=np.int64)
         obs, reward, terminated, truncated, info = env.step(actions)
-        roll, _, yaw = euler_angles(sim.state[:, 6:10])
-        command = np.abs(sim.action_values[actions])
+        active = slot_episode >= 0
+        stats.add(info, actions, active)
+        returns[active] += reward[active]
+        if record_dir is not None:
+            _, _, yaw = euler_angles(sim.state[:, 6:10])
         for i in range(n):
-            if slot_episode[i] < 0:
-                continue
-            stats[i].add(
-                float(reward[i]),
-                abs(math.degrees(roll[i])),
-                bool(command[i] >= sim.max_command - 1e-9),
-            )
-            if recordings[i] is not None:
+            if recordings[i] is not None and active[i]:
                 recordings[i].add(
                     sim.state[i, 0:3],
                     float(yaw[i]),
@@ -106,7 +105,7 @@ def run_episodes(
             if slot_episode[i] < 0:
                 continue
             episode = int(slot_episode[i])
-            row = _row(episode, reset_seed(episode), info, int(i), stats[i])
+            row = _row(episode, reset_seed(episode), info, int(i), stats.row(int(i)), returns[i])
             rows[row["episode"]] = row
             if recordings[i] is not None:
                 recordings[i].end_reason = row["end_reason"]
@@ -118,18 +117,7 @@ def run_episodes(
     return [rows[j] for j in range(episodes)]
 
 
-class _Stats:
-    def __init__(self) -> None:
-        self.ret, self.max_roll_deg, self.sharp, self.steps = 0.0, 0.0, 0, 0
-
-    def add(self, reward: float, roll_deg: float, sharp: bool) -> None:
-        self.ret += reward
-        self.max_roll_deg = max(self.max_roll_deg, roll_deg)
-        self.sharp += int(sharp)
-        self.steps += 1
-
-
-def _row(episode: int, seed: int, info: dict, i: int, stats: _Stats) -> dict:
+def _row(episode: int, seed: int, info: dict, i: int, stats: dict, ret: float) -> dict:
     straight = float(info["straight_m"][i])
     path = float(info["path_length_m"][i])
     success = bool(info["is_success"][i])
@@ -137,7 +125,7 @@ def _row(episode: int, seed: int, info: dict, i: int, stats: _Stats) -> dict:
         "episode": episode,
         "seed": seed,
         "zone": str(info["zone"][i]),
-        "return": stats.ret,
+        "return": float(ret),
         "length": int(info["episode_step"][i]),
         "success": success,
         "collision": bool(info["collision"][i]),
@@ -147,8 +135,7 @@ def _row(episode: int, seed: int, info: dict, i: int, stats: _Stats) -> dict:
         "straight_m": straight,
         "path_ratio": path / straight if success and straight > 0 else float("nan"),
         "min_clearance_m": float(info["min_clearance_m"][i]),
-        "max_abs_roll_deg": stats.max_roll_deg,
-        "sharp_share": stats.sharp / max(stats.steps, 1),
+        **stats,
     }
 
 
@@ -174,7 +161,7 @@ def summarise(rows: list[dict]) -> dict:
         if n
         else None,
         "mean_checkpoints": mean([float(r["checkpoints"]) for r in rows]),
-        "mean_max_abs_roll_deg": mean([r["max_abs_roll_deg"] for r in rows]),
+        "mean_roll_max_abs_deg": mean([r["roll_max_abs_deg"] for r in rows]),
         "mean_sharp_share": mean([r["sharp_share"] for r in rows]),
     }
     zones = sorted({r["zone"] for r in rows})

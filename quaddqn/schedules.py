@@ -6,6 +6,8 @@ drones; ``episode``: episodes started) and nothing else, so there is no schedule
 
 from __future__ import annotations
 
+import numpy as np
+
 
 def linear_epsilon(global_step: int, start: float, end: float, decay_steps: int) -> float:
     """Exploration rate at ``global_step``: ``start`` falling linearly to ``end`` over
@@ -41,3 +43,17 @@ def crossings(prev_step: int, step: int, interval: int) -> int:
     if interval <= 0 or step <= prev_step:
         return 0
     return step // interval - prev_step // interval
+
+
+def epsilon_greedy(greedy, n: int, n_actions: int, epsilon: float, rng) -> np.ndarray:
+    """Actions ``(n,)`` int64: each drone's greedy action (``greedy()``, called only if some
+    drone needs it) replaced, with probability ``epsilon``, by a uniform random one.
+
+    Draws exactly ``n`` uniforms and then ``n`` random actions from ``rng`` on every call,
+    whatever ``epsilon`` is, so the stream of random numbers does not depend on the Q-values.
+    """
+    explore = rng.random(n) < epsilon
+    random_actions = rng.integers(0, n_actions, size=n)
+    if explore.all():
+        return random_actions.astype(np.int64)
+    return np.where(explore, random_actions, np.asarray(greedy())).astype(np.int64)

@@ -61,6 +61,7 @@ from quaddqn.checkpoint import (
 )
 from quaddqn.dqn import DQNConfig, DQNLearner
 from quaddqn.env import NavConfig, NavVectorEnv
+from quaddqn.episodes import EpisodeStats
 from quaddqn.errors import QuaddqnError
 from quaddqn.evaluate import summarise
 from quaddqn.machine import Compute
@@ -222,41 +223,6 @@ def resolve_compute(config: TrainConfig) -> tuple[TrainConfig, Compute]:
     return replace(config, dqn=dqn), compute
 
 
-class _EpisodeStats:
-    """Per-drone accumulators of the episode in flight (saved for an exact resume)."""
-
-    NAMES = ("roll_abs", "roll_max", "pitch", "yaw_abs", "yaw_rate_abs", "sharp", "steps")
-
-    def __init__(self, n: int) -> None:
-        self.values = np.zeros((n, len(self.NAMES)))
-
-    def add(self, info: dict, command_deg: np.ndarray, sharp: np.ndarray) -> None:
-        v = self.values
-        roll = np.abs(info["roll_deg"])
-        v[:, 0] += roll
-        v[:, 1] = np.maximum(v[:, 1], roll)
-        v[:, 2] += info["pitch_deg"]
-        v[:, 3] += np.abs(info["yaw_deg"])
-        v[:, 4] += np.abs(command_deg)
-        v[:, 5] += sharp
-        v[:, 6] += 1
-
-    def row(self, i: int) -> dict[str, float]:
-        v = self.values[i]
-        n = max(v[6], 1.0)
-        return {
-            "roll_mean_abs_deg": v[0] / n,
-            "roll_max_abs_deg": v[1],
-            "pitch_mean_deg": v[2] / n,
-            "yaw_mean_abs_deg": v[3] / n,
-            "yaw_rate_mean_abs_deg_s": v[4] / n,
-            "sharp_share": v[5] / n,
-        }
-
-    def clear(self, i: int) -> None:
-        self.values[i] = 0.0
-
-
 class Trainer:
     """One training run in ``run_dir`` (see the module docstring for what it writes)."""
 
@@ -313,11 +279,10 @@ class Trainer:
         self.candidates = Candidates(self.run_dir / "candidates", cfg.run.confirm_top)
         self.recent_success: deque[float] = deque(maxlen=cfg.run.best_window)
         self.recent_return: deque[float] = deque(maxlen=cfg.run.best_window)
-        self.stats = _EpisodeStats(cfg.run.num_envs)
+        self.stats = EpisodeStats(cfg.run.num_envs, self.env.sim.actions.values_deg)
         self.wall_s = 0.0
         self.last_losses = {"td_loss": float("nan"), "q_values": float("nan")}
         self.obs: dict[str, np.ndarray] | None = None
-        self.action_deg = np.array(self.env.sim.actions.values_deg)
         self._lock: RunLock | None = None
 
     # ------------------------------------------------------------ setup
@@ -386,8 +351,7 @@ class Trainer:
         if done.any():
             envs = np.flatnonzero(done)
             self.memory.start(next_obs["depth"][envs], next_obs["goal"][envs], envs)
-        command = self.action_deg[actions]
-        self.stats.add(info, command, np.abs(command) >= np.abs(self.action_deg).max())
+        self.stats.add(info, actions)
         rows = [self._finish(int(i), info, epsilon) for i in np.flatnonzero(done)]
         self.obs = next_obs
 
