@@ -61,6 +61,7 @@ from quaddqn.checkpoint import (
 )
 from quaddqn.dqn import DQNConfig, DQNLearner
 from quaddqn.env import NavConfig, NavVectorEnv
+from quaddqn.episodes import COLUMNS as EPISODE_COLUMNS
 from quaddqn.episodes import EpisodeStats
 from quaddqn.errors import QuaddqnError
 from quaddqn.evaluate import summarise
@@ -92,12 +93,7 @@ METRIC_COLUMNS = (
     "checkpoints",
     "path_length_m",
     "min_clearance_m",
-    "roll_mean_abs_deg",
-    "roll_max_abs_deg",
-    "pitch_mean_deg",
-    "yaw_mean_abs_deg",
-    "yaw_rate_mean_abs_deg_s",
-    "sharp_share",
+    *EPISODE_COLUMNS,  # roll, pitch, yaw, sharp commands (quaddqn.episodes)
     "epsilon",
     "wall_s",
 )
