@@ -26,11 +26,12 @@ import torch
 from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 from stable_baselines3.common.env_util import make_vec_env
 
-from quaddqn.config import merge, read_toml
+from quaddqn.config import read_toml
 from quaddqn.dqn import DQNConfig
 from quaddqn.env import NavConfig, QuadNavEnv
 from quaddqn.evaluate import run_episodes, summarise
 from quaddqn.sb3 import greedy_policy, make_dqn, set_epsilon
+from quaddqn.train import INIT_EPS_START, TrainConfig
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
 STEP_CAP = 10**7  # env steps a phase may take at most; the episode budget ends it first
@@ -38,8 +39,8 @@ STEP_CAP = 10**7  # env steps a phase may take at most; the episode budget ends 
 
 def dqn_config(name: str, seed: int) -> DQNConfig:
     """The ``[dqn]`` table of ``configs/NAME.toml`` over the defaults."""
-    data = merge(DQNConfig().to_dict(), read_toml(CONFIGS / f"{name}.toml").get("dqn", {}))
-    return DQNConfig.from_dict({**data, "seed": seed}, source=f"{name}.toml")
+    layers = [(f"{name}.toml", read_toml(CONFIGS / f"{name}.toml"))]
+    return TrainConfig.layered(layers, {"dqn": {"seed": seed}}).dqn
 
 
 def env_table(name: str) -> dict:
@@ -82,7 +83,7 @@ def main() -> int:
     report = {"AB": phase(pre, "A,B", args.pre_episodes)}
     main_model, d_cfg = new_model("wobbles_D", "D", args.seed + 1)
     main_model.policy.load_state_dict(pre.policy.state_dict())  # online and target
-    set_epsilon(main_model, 0.3, d_cfg.eps_end, d_cfg.eps_decay_steps, STEP_CAP)
+    set_epsilon(main_model, INIT_EPS_START, d_cfg.eps_end, d_cfg.eps_decay_steps, STEP_CAP)
     report["D"] = phase(main_model, "D", args.d_episodes)
     main_model.save(args.out / "sb3_D.zip")
 

@@ -48,7 +48,12 @@ def load_policy(
     # a network trained in bf16 is not slowed down by emulated bf16 where the CPU lacks it.
     dqn_config = replace(dqn_config, policy_average=0.0, precision="auto", channels_last=None)
     n_actions = len(ACTION_SETS[env_config.action_set].values_deg)
-    learner = DQNLearner(n_actions, dqn_config, image_hw=(env_config.height, _width(env_config)))
+    learner = DQNLearner(
+        n_actions,
+        dqn_config,
+        image_hw=(env_config.height, _width(env_config)),
+        in_frames=env_config.frame_stack,
+    )
     try:
         learner.online.load_state_dict(payload["model"])
     except (RuntimeError, KeyError, TypeError, AttributeError, ValueError) as exc:

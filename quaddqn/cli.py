@@ -12,7 +12,6 @@ from pathlib import Path
 
 import click
 
-from quaddqn import config as configs
 from quaddqn.errors import QuaddqnError
 from quaddqn.seeds import EVAL_SEED_STRIDE, EVAL_SEEDS
 
@@ -215,16 +214,13 @@ def train(
             )
             click.echo(trainer.compute.describe())
     else:
-        data = training.TrainConfig().to_dict()
-        user: dict = {}
+        layers = []
         chosen = None  # a [curriculum] table of the config files
         for config_file in config_files:
             layer = training.load_config_file(config_file)
             if "curriculum" in layer:
                 chosen = curricula.parse(layer.pop("curriculum"), config_file.name)
-            # Each file is checked on its own, so that an error names the file with the bad key.
-            training.TrainConfig.from_dict(configs.merge(data, layer), source=config_file.name)
-            user = configs.merge(user, layer)
+            layers.append((config_file.name, layer))
         overrides: dict = {"env": {}, "dqn": {"seed": seed}, "run": {"device": _device(device)}}
         if arena is not None:
             overrides["env"]["arena"] = arena
@@ -232,18 +228,15 @@ def train(
             overrides["env"]["zone"] = zone
         if num_envs is not None:
             overrides["run"]["num_envs"] = num_envs
-        data = configs.merge(configs.merge(data, user), overrides)
+        pretrained = init_ckpt is not None
+        data = training.TrainConfig.layer(layers, overrides, pretrained=pretrained)
         phases = None
-        if curriculum and init_ckpt is None:
+        if curriculum and not pretrained:
             if chosen is None:
                 chosen = curricula.builtin(arenas.resolve(data["env"]["arena"]), _zone_of(data))
             if chosen is not None and chosen.enabled:
-                defaults = training.TrainConfig().to_dict()
-                phases = curricula.plan(chosen, defaults, user, overrides, episodes, steps)
+                phases = curricula.plan(chosen, layers, overrides, episodes, steps)
         if phases is None:
-            curricula.match_frame_stack(data, user)
-            if init_ckpt is not None and "eps_start" not in user.get("dqn", {}):
-                data["dqn"]["eps_start"] = curricula.INIT_EPS_START
             if episodes is not None or steps is not None:
                 data["run"]["episodes"] = episodes or 0
                 data["run"]["steps"] = steps or 0

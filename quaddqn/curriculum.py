@@ -25,10 +25,6 @@ from quaddqn.errors import QuaddqnError, where
 
 #: The state file of a curriculum run folder.
 CURRICULUM_FILE = "curriculum.toml"
-#: Epsilon a phase started from a pretrained network explores from (unless a config sets it):
-#: restarting at 1 throws away what pretraining learned (measured on zone D after A,B: 90% vs
-#: 6% success in episodes 200-300).
-INIT_EPS_START = 0.3
 
 
 @dataclass(frozen=True)
@@ -104,46 +100,28 @@ def builtin(arena_path: Path, zone: str) -> Curriculum | None:
     return parse(table[key], "curricula.toml", f"{Path(arena_path).stem}.{key}")
 
 
-def match_frame_stack(data: dict, *layers: dict) -> None:
-    """The env stacks the frames the network reads: a frame stack that the ``layers`` (config
-    tables given by a user or a curriculum) set in only one of ``[env]`` and ``[dqn]`` is set in
-    the other too (set in both, they must agree: the trainer checks)."""
-    given = {"env": None, "dqn": None}
-    for layer in layers:
-        for table in given:
-            value = layer.get(table, {}).get("frame_stack")
-            if value is not None:
-                given[table] = value
-    if given["env"] is not None and given["dqn"] is None:
-        data["dqn"]["frame_stack"] = given["env"]
-    elif given["dqn"] is not None and given["env"] is None:
-        data["env"]["frame_stack"] = given["dqn"]
-
-
 def plan(
     curriculum: Curriculum,
-    defaults: dict,
-    user: dict,
+    layers: list[tuple[str, dict]],
     overrides: dict,
     episodes: int | None = None,
     steps: int | None = None,
 ) -> list[tuple[str, dict]]:
-    """Every phase's full config: the ``defaults``, the curriculum's settings, the phase's,
-    then the ``user``'s config files and the command line's ``overrides`` (later layers win);
-    the zone and budget are the phase's. ``episodes`` / ``steps`` (the command line's budget)
-    are split over the phases in proportion to their own budgets."""
+    """Every phase's full config (:meth:`TrainConfig.layer`): the defaults, the curriculum's
+    settings, the phase's, then the user's config ``layers`` (``(source, table)``) and the
+    command line's ``overrides``, later layers winning; a phase after the first explores as a
+    run from a pretrained network does. The zone and budget are the phase's; ``episodes`` /
+    ``steps`` (the command line's budget) are split over the phases in proportion to theirs."""
+    from quaddqn.train import TrainConfig
+
     phases = curriculum.phases
     total = {"episodes": sum(p.episodes for p in phases), "steps": sum(p.steps for p in phases)}
+    common = ("curriculum", {"env": curriculum.env, "dqn": curriculum.dqn, "run": curriculum.run})
     out = []
     for i, phase in enumerate(phases):
-        common = {"env": curriculum.env, "dqn": curriculum.dqn, "run": curriculum.run}
-        own = {"env": phase.env, "dqn": phase.dqn, "run": phase.run}
-        data = configs.merge(configs.merge(defaults, common), own)
-        explored = "eps_start" in phase.dqn or "eps_start" in user.get("dqn", {})
-        if i > 0 and not explored:
-            data["dqn"]["eps_start"] = INIT_EPS_START
-        data = configs.merge(configs.merge(data, user), overrides)
-        match_frame_stack(data, common, own, user)
+        tables = {"env": phase.env, "dqn": phase.dqn, "run": phase.run}
+        own = (f"curriculum phase {phase.name}", tables)
+        data = TrainConfig.layer([common, own, *layers], overrides, pretrained=i > 0)
         data["env"]["zone"] = phase.zone
         budget = {"episodes": phase.episodes, "steps": phase.steps}
         if episodes is not None or steps is not None:

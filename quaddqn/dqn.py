@@ -178,7 +178,7 @@ def double_dqn_targets(
     return reward.float() + gamma_n * not_done * bootstrap
 
 
-@dataclass
+@dataclass(frozen=True)
 class DQNConfig:
     """Every hyperparameter of the learner; intervals are counted in env steps (all drones).
 
@@ -208,7 +208,6 @@ class DQNConfig:
     double: bool = True  # Double DQN target; false: plain DQN max
     dueling: bool = False
     fuse_goal: bool = True  # feed the goal vector to the dense layers
-    frame_stack: int = 1
     hidden: int = 512
     seed: int = 0
     # "auto": bf16 where the hardware computes it (AMX, AVX512-BF16), else fp32 (quaddqn.machine);
@@ -249,7 +248,6 @@ class DQNConfig:
             "eps_decay_steps": self.eps_decay_steps >= 0,
             "eps_fraction": self.eps_fraction is None or 0.0 <= self.eps_fraction <= 1.0,
             "n_step": self.n_step >= 1,
-            "frame_stack": self.frame_stack >= 1,
             "hidden": self.hidden >= 1,
             "precision": self.precision in ("auto", "fp32", "bf16"),
         }
@@ -277,6 +275,9 @@ class DQNConfig:
         fields = {f.name: f for f in dataclasses.fields(cls)}
         values: dict[str, Any] = {}
         data = dict(data)
+        # The frame stack is the env's ([env] frame_stack, the observation's shape): configs
+        # and checkpoints written before kept a copy here (TrainConfig checks that it agreed).
+        data.pop("frame_stack", None)
         if "bf16" in data and "precision" not in data:
             # Configs written before ``precision`` record ``bf16 = true | false``: their runs
             # resume, and their checkpoints load, in the precision they were trained in.
@@ -322,8 +323,9 @@ class DQNLearner:
     with ``config.policy_average``, the greedy policy's network, a moving average of the online
     weights (:meth:`policy_state_dict`, :meth:`policy_q_values`).
 
-    ``n_actions`` is the env's number of discrete actions; ``goal_dim`` the size of the goal
-    vector (used only if ``config.fuse_goal``); ``device`` a torch device string. Networks are
+    ``n_actions`` is the env's number of discrete actions; ``in_frames`` and ``image_hw`` the
+    shape of its depth observation (frame stack, height, width); ``goal_dim`` the size of the
+    goal vector (used only if ``config.fuse_goal``); ``device`` a torch device string. Networks are
     initialised from ``config.seed`` without touching the global torch generator.
     """
 
@@ -334,6 +336,7 @@ class DQNLearner:
         image_hw: tuple[int, int] = (84, 84),
         goal_dim: int = 3,
         device: str = "cpu",
+        in_frames: int = 1,
     ) -> None:
         config = config or DQNConfig()
         if not config.resolved:
@@ -351,9 +354,7 @@ class DQNLearner:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             self.online, self.target = (
-                QNetwork(
-                    n_actions, cfg.frame_stack, image_hw, cfg.dueling, self.goal_dim, cfg.hidden
-                )
+                QNetwork(n_actions, in_frames, image_hw, cfg.dueling, self.goal_dim, cfg.hidden)
                 for _ in range(2)
             )
         self.memory_format = torch.channels_last if cfg.channels_last else torch.contiguous_format
@@ -590,11 +591,17 @@ class Bf16Copy:
 
 
 def synthetic_batch(
-    batch_size: int, n_actions: int, config: DQNConfig, image_hw=(84, 84), goal_dim: int = 3
+    batch_size: int,
+    n_actions: int,
+    config: DQNConfig,
+    image_hw=(84, 84),
+    goal_dim: int = 3,
+    frames: int = 1,
 ) -> dict[str, np.ndarray]:
-    """A random batch shaped like the replay memory's, for timing and smoke checks."""
+    """A random batch shaped like the replay memory's (``frames`` stacked), for timing and
+    smoke checks."""
     rng = np.random.default_rng(config.seed)
-    shape = (batch_size, config.frame_stack, *image_hw)
+    shape = (batch_size, frames, *image_hw)
     return {
         "depth": rng.integers(0, 256, shape, dtype=np.uint8),
         "next_depth": rng.integers(0, 256, shape, dtype=np.uint8),
@@ -616,9 +623,14 @@ UPDATE_VARIANTS = {
 
 
 def measure_update_ms(
-    batch_size: int = 32, n_actions: int = 5, repeats: int = 30, variants=UPDATE_VARIANTS
+    batch_size: int = 32,
+    n_actions: int = 5,
+    repeats: int = 30,
+    variants=UPDATE_VARIANTS,
+    frames: int = 1,
 ) -> dict[str, float]:
-    """Median wall time (ms) of one :meth:`DQNLearner.update` at ``batch_size``, per variant.
+    """Median wall time (ms) of one :meth:`DQNLearner.update` at ``batch_size`` on stacks of
+    ``frames`` depth frames, per variant.
 
     The variants run interleaved in one process, so a busy machine slows them alike; compare them
     with each other, not across runs.
@@ -626,8 +638,8 @@ def measure_update_ms(
     runs = {}
     for name, (precision, channels_last) in variants.items():
         config = DQNConfig(batch_size=batch_size, precision=precision, channels_last=channels_last)
-        learner = DQNLearner(n_actions, config)
-        batch = synthetic_batch(batch_size, n_actions, config)
+        learner = DQNLearner(n_actions, config, in_frames=frames)
+        batch = synthetic_batch(batch_size, n_actions, config, frames=frames)
         for _ in range(3):  # warm-up: oneDNN picks its kernels on first use
             learner.update(batch)
         runs[name] = (learner, batch, [])

@@ -185,10 +185,64 @@ class TrainConfig:
         unknown = sorted(set(data) - {"env", "dqn", "run", "machine"})
         if unknown:
             raise QuaddqnError(f"{source}: {unknown[0]}: unknown table (use env, dqn, run)")
+        data = _frame_stack_in_env(data, source)
         env = configs.from_dict(NavConfig, data.get("env", {}), source, "env")
         dqn = DQNConfig.from_dict(data.get("dqn", {}), source=source)
         run = configs.from_dict(RunConfig, data.get("run", {}), source, "run")
         return cls(env=env, dqn=dqn, run=run)
+
+    @classmethod
+    def layer(
+        cls,
+        layers: list[tuple[str, dict]] = (),
+        overrides: dict | None = None,
+        pretrained: bool = False,
+    ) -> dict:
+        """The defaults with each ``(source, table)`` layer in order, then ``overrides`` (later
+        keys win), as plain data. Each layer is checked over the defaults on its own, so that an
+        error names the file with the bad key. ``pretrained`` (a run from another's network):
+        epsilon starts at :data:`INIT_EPS_START` unless a layer sets ``dqn.eps_start``."""
+        data = cls().to_dict()
+        explored = False
+        for source, table in layers:
+            table = _frame_stack_in_env(table, source)
+            cls.from_dict(configs.merge(cls().to_dict(), table), source=source)
+            data = configs.merge(data, table)
+            explored = explored or "eps_start" in table.get("dqn", {})
+        if pretrained and not explored:
+            data["dqn"]["eps_start"] = INIT_EPS_START
+        return configs.merge(data, overrides or {})
+
+    @classmethod
+    def layered(cls, layers=(), overrides=None, pretrained=False, source="config") -> TrainConfig:
+        """:meth:`layer`'s data as a config."""
+        return cls.from_dict(cls.layer(layers, overrides, pretrained), source=source)
+
+
+#: Epsilon a run from a pretrained network (``--init``, a curriculum's later phases) explores
+#: from, unless a config sets it: restarting at 1 throws away what pretraining learned
+#: (measured on zone D after A,B: 90% vs 6% success in episodes 200-300).
+INIT_EPS_START = 0.3
+
+
+def _frame_stack_in_env(data: Any, source: str) -> Any:
+    """``data`` with a ``[dqn] frame_stack`` (configs written before the frame stack lived in
+    ``[env]`` alone) moved to ``[env]``; given in both, they must agree."""
+    if not isinstance(data, dict) or not isinstance(data.get("dqn"), dict):
+        return data
+    if "frame_stack" not in data["dqn"]:
+        return data
+    dqn = dict(data["dqn"])
+    stack = dqn.pop("frame_stack")
+    env = dict(data.get("env", {})) if isinstance(data.get("env", {}), dict) else data["env"]
+    if isinstance(env, dict):
+        if "frame_stack" in env and env["frame_stack"] != stack:
+            raise QuaddqnError(
+                f"{source}: dqn.frame_stack: {stack!r} disagrees with env.frame_stack "
+                f"{env['frame_stack']!r} (the frame stack is set in [env] alone)"
+            )
+        env.setdefault("frame_stack", stack)
+    return {**data, "env": env, "dqn": dqn}
 
 
 def _drop_none(value: Any) -> Any:
@@ -238,19 +292,16 @@ class Trainer:
             )
         self.env = NavVectorEnv(cfg.run.num_envs, cfg.env)
         n_actions = int(self.env.single_action_space.n)
-        image_hw = tuple(self.env.single_observation_space["depth"].shape[1:])
-        if cfg.dqn.frame_stack != cfg.env.frame_stack:
-            raise QuaddqnError(
-                f"config: dqn.frame_stack ({cfg.dqn.frame_stack}) must equal "
-                f"env.frame_stack ({cfg.env.frame_stack})"
-            )
+        # The network's input is the observation's shape, as CleanRL reads it.
+        frames, *image_hw = self.env.single_observation_space["depth"].shape
+        image_hw = tuple(image_hw)
         if not cfg.env.encoding.startswith("uint8"):
             raise QuaddqnError(
                 f"config: env.encoding: training stores uint8 frames; use uint8 or "
                 f"uint8_inverse, got {cfg.env.encoding!r}"
             )
         self.learner = DQNLearner(
-            n_actions, cfg.dqn, image_hw=image_hw, goal_dim=3, device=cfg.run.device
+            n_actions, cfg.dqn, image_hw, goal_dim=3, device=cfg.run.device, in_frames=frames
         )
         if init_checkpoint is not None:
             self._init_from(init_checkpoint)
@@ -259,7 +310,7 @@ class Trainer:
         self.memory = ReplayMemory(
             cfg.dqn.buffer_size,
             cfg.run.num_envs,
-            cfg.dqn.frame_stack,
+            frames,
             image_hw,
             goal_dim=3,
             gamma=cfg.dqn.gamma,

@@ -15,7 +15,7 @@ from quaddqn.checkpoint import load_checkpoint
 from quaddqn.cli import main
 from quaddqn.curriculum import Curriculum, CurriculumRun, Phase, builtin, parse, plan
 from quaddqn.errors import QuaddqnError
-from quaddqn.train import TrainConfig, Trainer
+from quaddqn.train import INIT_EPS_START, TrainConfig, Trainer
 
 TINY = {
     "env": {"max_steps": 40},
@@ -66,26 +66,25 @@ def test_a_copy_of_a_built_in_arena_has_no_built_in_curriculum(tmp_path):
 
 
 def test_the_plan_layers_defaults_curriculum_phase_user_and_flags():
-    defaults = TrainConfig().to_dict()
-    user = {"dqn": {"lr": 5e-5, "learning_starts": 900}}
+    user = [("user.toml", {"dqn": {"lr": 5e-5, "learning_starts": 900}})]
     flags = {"env": {"arena": "wobbles"}, "dqn": {"seed": 4}, "run": {"num_envs": 2}}
-    phases = plan(_wobbles("D"), defaults, user, flags)
+    phases = plan(_wobbles("D"), user, flags)
     (first_name, first), (second_name, second) = phases
     assert (first_name, second_name) == ("AB", "D")
     assert (first["env"]["zone"], second["env"]["zone"]) == ("A,B", "D")
     assert first["run"]["episodes"] == 300 and second["run"]["episodes"] == 700
     for data in (first, second):
-        assert data["env"]["frame_stack"] == data["dqn"]["frame_stack"] == 4
+        assert data["env"]["frame_stack"] == 4 and "frame_stack" not in data["dqn"]
         assert data["dqn"]["train_freq"] == 2 and data["dqn"]["lr"] == 5e-5
         assert data["dqn"]["seed"] == 4 and data["run"]["num_envs"] == 2
         assert data["dqn"]["learning_starts"] == 900  # the user's file wins over the phase's
     assert first["dqn"]["eps_start"] == 1.0
-    assert second["dqn"]["eps_start"] == curricula.INIT_EPS_START  # from a pretrained network
-    plain = plan(_wobbles("D"), defaults, {}, flags)
+    assert second["dqn"]["eps_start"] == INIT_EPS_START  # from a pretrained network
+    plain = plan(_wobbles("D"), [], flags)
     assert plain[1][1]["dqn"]["learning_starts"] == 500
-    short = plan(_wobbles("D"), defaults, {}, flags, episodes=100)
+    short = plan(_wobbles("D"), [], flags, episodes=100)
     assert [data["run"]["episodes"] for _, data in short] == [30, 70]
-    by_steps = plan(_wobbles("D"), defaults, {}, flags, steps=1000)
+    by_steps = plan(_wobbles("D"), [], flags, steps=1000)
     assert [(d["run"]["episodes"], d["run"]["steps"]) for _, d in by_steps] == [(0, 300), (0, 700)]
 
 
@@ -108,6 +107,7 @@ def test_a_bad_curriculum_table_names_the_file_and_key(table, key):
 def _tiny_curriculum(learning_starts_2=None):
     second = {} if learning_starts_2 is None else {"learning_starts": learning_starts_2}
     return Curriculum(
+        dqn={"learning_starts": 64},
         phases=(
             Phase(name="first", zone="A", steps=160),
             Phase(name="second", zone="B", steps=160, dqn=second),
@@ -116,8 +116,8 @@ def _tiny_curriculum(learning_starts_2=None):
 
 
 def _create(path, curriculum, seed=2):
-    defaults = curricula.configs.merge(TrainConfig().to_dict(), TINY)
-    phases = plan(curriculum, defaults, {}, {"dqn": {"seed": seed}})
+    tiny = {**TINY, "dqn": {k: v for k, v in TINY["dqn"].items() if k != "learning_starts"}}
+    phases = plan(curriculum, [("tiny", tiny)], {"dqn": {"seed": seed}})
     return CurriculumRun.create(path, phases, seed=seed)
 
 
@@ -143,7 +143,7 @@ def test_each_phase_starts_from_the_network_the_last_one_picked(tmp_path):
         torch.testing.assert_close(top["model"][key], last["model"][key], rtol=0, atol=0)
     assert curricula.read_state(run)["finished"] == 2
     config = TrainConfig.from_dict(curricula.read_state(run)["phases"][1]["config"])
-    assert config.dqn.eps_start == curricula.INIT_EPS_START and config.env.zone == "B"
+    assert config.dqn.eps_start == INIT_EPS_START and config.env.zone == "B"
 
 
 def test_a_curriculum_interrupted_mid_phase_resumes_to_the_same_networks(tmp_path, monkeypatch):

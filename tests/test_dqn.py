@@ -325,7 +325,7 @@ def test_sync_target_hard_copy_on_request():
 
 
 def test_update_takes_a_replay_memory_batch():
-    config = _small_config(frame_stack=2, n_step=3, dueling=True, fuse_goal=False)
+    config = _small_config(n_step=3, dueling=True, fuse_goal=False)
     memory = ReplayMemory(200, n_envs=2, frame_stack=2, n_step=3, gamma=config.gamma)
     rng = np.random.default_rng(0)
     obs = _obs(2)
@@ -343,7 +343,7 @@ def test_update_takes_a_replay_memory_batch():
         )
         if done.any():
             memory.start(stacked[done], obs["goal"][done], envs=np.flatnonzero(done))
-    learner = DQNLearner(5, config)
+    learner = DQNLearner(5, config, in_frames=2)
     assert learner.goal_dim == 0
     result = learner.update(memory.sample(8, rng))
     assert set(result) == {"td_loss", "q_values"}

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 
-from quaddqn.config import merge
 from quaddqn.train import TrainConfig, load_config_file
 
 CONFIGS = Path(__file__).resolve().parents[1] / "experiments" / "configs"
@@ -16,23 +15,19 @@ ABLATIONS = sorted(p.stem for p in CONFIGS.glob("ablate_*.toml"))
 
 
 def layered(*names: str) -> TrainConfig:
-    data = TrainConfig().to_dict()
-    for name in names:
-        data = merge(data, load_config_file(CONFIGS / f"{name}.toml"))
-    return TrainConfig.from_dict(data, source=" + ".join(names))
+    layers = [(f"{name}.toml", load_config_file(CONFIGS / f"{name}.toml")) for name in names]
+    return TrainConfig.layered(layers, source=" + ".join(names))
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.toml")))
 def test_every_config_is_a_valid_layer(name):
-    config = layered(name)
-    assert config.env.frame_stack == config.dqn.frame_stack  # what training requires
+    layered(name)
 
 
 @pytest.mark.parametrize("phase", PHASES)
 @pytest.mark.parametrize("ablation", ABLATIONS)
 def test_an_ablation_changes_what_it_names_and_nothing_else(phase, ablation):
     base, varied = layered(phase), layered(phase, ablation)
-    assert varied.env.frame_stack == varied.dqn.frame_stack
     before, after = base.to_dict(), varied.to_dict()
     changed = {
         (table, key)

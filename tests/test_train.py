@@ -300,7 +300,7 @@ def test_plot_refuses_a_broken_metrics_file_in_one_line(tmp_path, content):
 
 
 @pytest.mark.parametrize("table", ["env", "dqn"])
-def test_a_frame_stack_given_in_one_table_is_set_in_both(tmp_path, table):
+def test_the_frame_stack_is_the_env_s_and_an_older_dqn_key_moves_there(tmp_path, table):
     import tomllib
 
     config = tmp_path / "stack.toml"
@@ -310,7 +310,9 @@ def test_a_frame_stack_given_in_one_table_is_set_in_both(tmp_path, table):
     result = CliRunner().invoke(main, [*args, "--config", str(config), "--run-dir", str(run)])
     assert result.exit_code == 0, result.output
     resolved = tomllib.loads((run / "config.toml").read_text())
-    assert resolved["env"]["frame_stack"] == resolved["dqn"]["frame_stack"] == 3
+    assert resolved["env"]["frame_stack"] == 3 and "frame_stack" not in resolved["dqn"]
+    policy = load_checkpoint(run / "latest.pt")
+    assert policy["model"]["trunk.0.weight"].shape[1] == 3  # the observation's frames
     clash = tmp_path / "clash.toml"
     clash.write_text("[env]\nframe_stack = 3\n[dqn]\nframe_stack = 2\n")
     result = CliRunner().invoke(main, [*args, "--config", str(clash), "--run-dir", str(run / "x")])
