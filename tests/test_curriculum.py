@@ -111,7 +111,7 @@ def _tiny_curriculum(learning_starts_2=None):
         phases=(
             Phase(name="first", zone="A", steps=160),
             Phase(name="second", zone="B", steps=160, dqn=second),
-        )
+        ),
     )
 
 
