@@ -8,7 +8,7 @@ on one thread (pybullet's physics and TinyRenderer use one):
   the stochastic cascaded PID, collision every substep, the depth frame, rewards, episode ends,
   autoreset (a fresh random layout per episode); and, per drone, ``NavVectorEnv`` with 16
   drones stepped together (``--drones``);
-- pybullet (DIRECT): the zone's scene exported by :func:`quaddqn.mesh.scene_mesh` as OBJ,
+- pybullet (DIRECT): the zone's scene exported by :func:`quaddqn.viz.mesh.scene_mesh` as OBJ,
   loaded as one static concave triangle-mesh collision shape and visual shape; the drone a
   sphere of the same radius and mass. Physics at 240 Hz (48 ``stepSimulation`` calls a step),
   each preceded by what gym-pybullet-drones does per physics step: read the state, a small
@@ -41,12 +41,12 @@ import numba
 import numpy as np
 
 from quaddqn import arena as arenas
-from quaddqn import dynamics
 from quaddqn.bench import report
 from quaddqn.bench.env import BatchedEnvSteps, SingleEnvSteps
 from quaddqn.env import ACTION_SETS, NavConfig
-from quaddqn.mesh import scene_mesh
-from quaddqn.raycast import Camera
+from quaddqn.sim import dynamics
+from quaddqn.sim.raycast import Camera
+from quaddqn.viz.mesh import scene_mesh
 
 GRAVITY_M_S2 = 9.81
 PHYSICS_HZ = 240.0

@@ -2,10 +2,10 @@
 
 All on one thread, 84x84, 90 deg field of view, Wobbles zone D, the same camera poses:
 
-- quaddqn: :class:`quaddqn.raycast.DepthRenderer` (Numba), one pose per call and ``--poses``
+- quaddqn: :class:`quaddqn.sim.raycast.DepthRenderer` (Numba), one pose per call and ``--poses``
   per call;
 - trimesh with the embreex backend (Intel Embree), every ray of ``--poses`` frames in one query,
-  on :func:`quaddqn.mesh.scene_mesh` (cylinders tessellated to 4 mm);
+  on :func:`quaddqn.viz.mesh.scene_mesh` (cylinders tessellated to 4 mm);
 - trimesh's own ray-triangle engine (NumPy + rtree) on the same mesh;
 - pybullet's ``getCameraImage`` with its TinyRenderer (what gym-pybullet-drones renders with),
   one frame per call, on the same mesh exported as OBJ.
@@ -33,9 +33,9 @@ import numpy as np
 from quaddqn import arena
 from quaddqn.bench import report
 from quaddqn.bench.render import sample_poses
-from quaddqn.mesh import scene_mesh
-from quaddqn.raycast import Camera, DepthRenderer
-from quaddqn.scene import SceneBatch
+from quaddqn.sim.raycast import Camera, DepthRenderer
+from quaddqn.sim.scene import SceneBatch
+from quaddqn.viz.mesh import scene_mesh
 
 
 def best_rate(work, frames_per_call: int, window_s: float, repeats: int = 3) -> float:

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from quaddqn.maps import save_figure
-from quaddqn.plots import plt, read_metrics, read_validation, rolling_mean
+from quaddqn.viz.maps import save_figure
+from quaddqn.viz.plots import plt, read_metrics, read_validation, rolling_mean
 
 
 def main() -> int:

@@ -117,7 +117,7 @@ def evaluations(folder: Path) -> dict[str, dict]:
         out[path.stem.removeprefix("eval_")] = {
             "success": data["success_rate"],
             "collision": data["collision_rate"],
-            "episodes": len(data.get("rows", [])),
+            "episodes": data.get("episodes", len(data.get("rows", []))),
         }
     return out
 

@@ -7,8 +7,8 @@ checkpoints and randomisation ranges. Loading checks every key and raises
 ``wobbles.toml: zones.D.cylinders[3].radius: must be > 0, got -1``.
 
 :func:`sample_episode` turns a zone into one concrete :class:`Episode` (a
-:class:`~quaddqn.scene.Scene` plus start, goal and checkpoints), drawing every random number from
-the caller's ``numpy.random.Generator``.
+:class:`~quaddqn.sim.scene.Scene` plus start, goal and checkpoints), drawing every random number
+from the caller's ``numpy.random.Generator``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from quaddqn.errors import QuaddqnError, where
-from quaddqn.scene import KIND_BOX, KIND_CYLINDER, Scene, distance_to_obstacles
+from quaddqn.sim.scene import KIND_BOX, KIND_CYLINDER, Scene, distance_to_obstacles
 
 #: Clearance (m) that a start, goal or checkpoint keeps from every obstacle: the default
 #: drone's collision radius, so that no episode starts in contact.

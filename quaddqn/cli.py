@@ -456,8 +456,8 @@ def replay(source, policy, arena, zone, seed, out) -> None:
     import tempfile
 
     from quaddqn.evaluate import run_episodes
-    from quaddqn.playback import check_video_path, write_video
     from quaddqn.recording import Recording
+    from quaddqn.viz.playback import check_video_path, write_video
 
     _writable(check_video_path(out), "--out")
     labels = None
@@ -492,7 +492,7 @@ def replay(source, policy, arena, zone, seed, out) -> None:
 )
 def plot(run_dir, out_dir, window) -> None:
     """Plot a run's learning curves and the paper's roll/pitch/yaw figures."""
-    from quaddqn.plots import plot_run
+    from quaddqn.viz.plots import plot_run
 
     if out_dir is not None:
         _writable(out_dir, "--out", folder=True)
@@ -636,7 +636,7 @@ def arena_list() -> None:
 def arena_show(name: str, zone: str | None, out: Path) -> None:
     """Draw a top-down map of arena NAME (a built-in name or a path) to a PNG."""
     from quaddqn import arena as arenas
-    from quaddqn.maps import draw_map
+    from quaddqn.viz.maps import draw_map
 
     _writable(out, "--out")
     loaded = arenas.load(name)
@@ -657,7 +657,7 @@ def arena_show(name: str, zone: str | None, out: Path) -> None:
 def arena_export(name: str, zone: str | None, out: Path) -> None:
     """Export arena NAME as a triangle mesh (trimesh)."""
     from quaddqn import arena as arenas
-    from quaddqn.mesh import export_mesh
+    from quaddqn.viz.mesh import export_mesh
 
     _writable(out, "--out")
     loaded = arenas.load(name)
@@ -691,7 +691,7 @@ def arena_depth(name: str, zone: str | None, pose: str, out: Path, planar: bool,
     import numpy as np
 
     from quaddqn import arena as arenas
-    from quaddqn.raycast import Camera, render_scene
+    from quaddqn.sim.raycast import Camera, render_scene
 
     suffix = out.suffix.lower()
     if suffix not in (".png", ".npy"):

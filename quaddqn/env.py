@@ -68,11 +68,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from quaddqn import arena as arenas
 from quaddqn import config as configs
-from quaddqn import control, dynamics, flight, stepping
-from quaddqn.collision import clearance
+from quaddqn import stepping
 from quaddqn.errors import QuaddqnError
-from quaddqn.raycast import Camera, DepthRenderer
-from quaddqn.scene import Scene, SceneBatch
+from quaddqn.sim import control, dynamics, flight
+from quaddqn.sim.collision import clearance
+from quaddqn.sim.raycast import Camera, DepthRenderer
+from quaddqn.sim.scene import Scene, SceneBatch
 from quaddqn.stepping import INFO_FLOATS, R_NON_FINITE, REASONS
 from quaddqn.tasks import TERMS, RewardWeights, Routes
 
@@ -645,7 +646,7 @@ class QuadNavEnv(gym.Env):
         depth = sim.renderer.render(sim.world, sim.state[:, 0:3], sim.state[:, 6:10])[0]
         if self.render_mode == "depth_array":
             return depth
-        from quaddqn.views import EpisodeView
+        from quaddqn.viz.views import EpisodeView
 
         if self._view is None:
             goal = sim.routes.waypoints[0, sim.routes.count[0] - 1] if sim.routes.count[0] else None

@@ -16,8 +16,8 @@ import numpy as np
 from quaddqn.env import NavConfig, NavVectorEnv, euler_angles
 from quaddqn.episodes import EpisodeStats
 from quaddqn.recording import Recording
-from quaddqn.scene import Scene
 from quaddqn.seeds import eval_seed
+from quaddqn.sim.scene import Scene
 from quaddqn.tasks import END_COLLISION, END_GOAL, END_TIME_LIMIT
 
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]

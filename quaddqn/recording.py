@@ -16,7 +16,7 @@ import numpy as np
 
 from quaddqn.errors import QuaddqnError
 from quaddqn.files import atomic_write
-from quaddqn.scene import Scene
+from quaddqn.sim.scene import Scene
 
 RECORDING_VERSION = 1
 

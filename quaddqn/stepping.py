@@ -1,7 +1,7 @@
 """The env's per-step bookkeeping for N drones in jitted kernels, around the flight and the frame.
 
 One control step of :class:`~quaddqn.env.NavSimulator` is: :func:`commands` (actions to
-setpoints), the movers' placement and :class:`~quaddqn.flight.Flight`, :func:`bookkeep` (path
+setpoints), the movers' placement and :class:`~quaddqn.sim.flight.Flight`, :func:`bookkeep` (path
 length, clearance, checkpoints, the reward terms of :mod:`quaddqn.tasks`, termination and
 truncation, and the exact arithmetic of the angles the observation and ``info`` report), the
 depth frame and :func:`encode_frames`. Transcendental functions (arctan2, arcsin, log1p, cos,
@@ -20,8 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
-from quaddqn.collision import clearance, nearest_surface
-from quaddqn.scene import SceneBatch
+from quaddqn.sim.collision import clearance, nearest_surface
+from quaddqn.sim.scene import SceneBatch
 from quaddqn.tasks import (
     END_COLLISION,
     END_GOAL,

@@ -16,8 +16,8 @@ import trimesh
 
 from quaddqn import arena
 from quaddqn.errors import QuaddqnError
-from quaddqn.mesh import arena_mesh, cylinder_sections, export_mesh, scene_mesh
-from quaddqn.scene import Scene, distance_to_obstacles
+from quaddqn.sim.scene import Scene, distance_to_obstacles
+from quaddqn.viz.mesh import arena_mesh, cylinder_sections, export_mesh, scene_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The default drone's collision radius (m); the diameter is twice that.

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from quaddqn import collision as K
-from quaddqn import control as C
-from quaddqn import dynamics as D
-from quaddqn import flight as F
-from quaddqn.scene import Scene, SceneBatch, box_distance, cylinder_distance
+from quaddqn.sim import collision as K
+from quaddqn.sim import control as C
+from quaddqn.sim import dynamics as D
+from quaddqn.sim import flight as F
+from quaddqn.sim.scene import Scene, SceneBatch, box_distance, cylinder_distance
 
 R = 0.25
 BOUNDS = np.array([[0.0, 0.0, 0.0], [20.0, 10.0, 6.0]])
@@ -314,7 +314,7 @@ def test_batched_mover_placement_is_scene_at_time_bit_for_bit():
 
 
 def test_distance_to_obstacles_is_the_references_minimum_bit_for_bit():
-    from quaddqn.scene import distance_to_obstacles
+    from quaddqn.sim.scene import distance_to_obstacles
 
     rng = np.random.default_rng(2)
     for point in rng.uniform([-2, -2, -1], [22, 12, 4], (300, 3)):

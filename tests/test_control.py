@@ -9,11 +9,11 @@ import numba
 import numpy as np
 import pytest
 
-from quaddqn import control as C
-from quaddqn import dynamics as D
-from quaddqn import flight as F
 from quaddqn.errors import QuaddqnError
-from quaddqn.scene import Scene, SceneBatch
+from quaddqn.sim import control as C
+from quaddqn.sim import dynamics as D
+from quaddqn.sim import flight as F
+from quaddqn.sim.scene import Scene, SceneBatch
 
 G = D.GRAVITY_M_S2
 DT = 0.002

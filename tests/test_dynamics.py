@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from quaddqn import dynamics as D
 from quaddqn.errors import QuaddqnError
+from quaddqn.sim import dynamics as D
 
 G = D.GRAVITY_M_S2
 DT = 0.002

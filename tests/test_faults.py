@@ -468,7 +468,7 @@ def test_tempfile_module_is_the_one_the_writes_use():
 
 # ---------------------------------------------------------------- non-finite physics
 
-#: One column of each part of the state (quaddqn.dynamics: POS, VEL, QUAT, RATE, MOTOR).
+#: One column of each part of the state (quaddqn.sim.dynamics: POS, VEL, QUAT, RATE, MOTOR).
 STATE_COLUMNS = {"position": 0, "velocity": 4, "quaternion": 7, "body_rate": 11, "motor": 14}
 
 

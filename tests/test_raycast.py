@@ -14,9 +14,9 @@ from trimesh.transformations import quaternion_matrix
 from quaddqn import arena
 from quaddqn.cli import main
 from quaddqn.errors import QuaddqnError
-from quaddqn.mesh import TESSELLATION_TOLERANCE_M, scene_mesh
-from quaddqn.raycast import Camera, DepthNoise, DepthRenderer, render_reference, render_scene
-from quaddqn.scene import Scene, SceneBatch, distance_to_obstacles
+from quaddqn.sim.raycast import Camera, DepthNoise, DepthRenderer, render_reference, render_scene
+from quaddqn.sim.scene import Scene, SceneBatch, distance_to_obstacles
+from quaddqn.viz.mesh import TESSELLATION_TOLERANCE_M, scene_mesh
 
 ATOL_M = 1e-5
 SMALL = Camera(width=24, height=18)

@@ -23,7 +23,7 @@ from quaddqn.cli import main
 from quaddqn.dqn import DQNConfig
 from quaddqn.env import NavConfig, NavVectorEnv
 from quaddqn.errors import QuaddqnError
-from quaddqn.scene import distance_to_obstacles
+from quaddqn.sim.scene import distance_to_obstacles
 from quaddqn.train import RunConfig, TrainConfig, Trainer
 
 CHILD_ENV = {**os.environ, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}

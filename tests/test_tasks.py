@@ -134,7 +134,7 @@ def _random_routes(rng: np.random.Generator, n: int) -> Routes:
 
 def test_bookkeeping_kernel_matches_the_numpy_task_functions_bit_for_bit():
     from quaddqn import stepping
-    from quaddqn.scene import Scene, SceneBatch
+    from quaddqn.sim.scene import Scene, SceneBatch
 
     rng = np.random.default_rng(4)
     n, weights = 64, np.array(list(RewardWeights(step=0.3).as_dict().values()))

@@ -475,8 +475,8 @@ def test_the_trainer_keeps_torch_on_the_threads_it_asked_for(tmp_path):
 
 
 def test_plot_draws_validations_and_refuses_a_broken_validation_file(tmp_path):
-    from quaddqn.plots import read_validation
     from quaddqn.train import METRIC_COLUMNS
+    from quaddqn.viz.plots import read_validation
 
     rows = [",".join(str(e) if c == "episode" else "1" for c in METRIC_COLUMNS) for e in (0, 1)]
     (tmp_path / "metrics.csv").write_text("\n".join([",".join(METRIC_COLUMNS), *rows]) + "\n")

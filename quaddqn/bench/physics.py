@@ -1,11 +1,11 @@
-"""``quaddqn bench physics``: drone-substeps per second of :func:`quaddqn.flight.fly`.
+"""``quaddqn bench physics``: drone-substeps per second of :func:`quaddqn.sim.flight.fly`.
 
 Each drone flies its own randomised layout of an arena zone (collision against its boxes,
 cylinders and walls every substep) at 2 m/s under random yaw-rate commands of up to 45 deg/s,
 changed every control period, with controller noise on: the work of the env's physics. A drone
 that collides is put back at its start between calls. Only the ``fly`` calls are timed; the
 figure counts the substeps actually integrated. The plain NumPy reference
-(:func:`quaddqn.flight.fly_reference`) is timed in the same run as the yardstick.
+(:func:`quaddqn.sim.flight.fly_reference`) is timed in the same run as the yardstick.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import time
 import numpy as np
 
 from quaddqn import arena as arenas
-from quaddqn import control, dynamics, flight
 from quaddqn.bench import numba_threads
 from quaddqn.errors import QuaddqnError
-from quaddqn.scene import SceneBatch
+from quaddqn.sim import control, dynamics, flight
+from quaddqn.sim.scene import SceneBatch
 
 MAX_YAW_RATE_RAD_S = math.radians(45.0)
 SPEED_M_S = 2.0

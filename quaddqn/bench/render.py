@@ -1,4 +1,4 @@
-"""``quaddqn bench render``: depth frames per second of the ray caster (:mod:`quaddqn.raycast`).
+"""``quaddqn bench render``: depth frames per second of the ray caster (:mod:`quaddqn.sim.raycast`).
 
 Poses are random positions in the zone, 0.3 m clear of every obstacle, any yaw, roll and pitch
 up to 10 deg: the attitudes of a flying drone. Each figure is the best of a few timing windows
@@ -24,8 +24,8 @@ import numpy as np
 from quaddqn import arena as arenas
 from quaddqn.bench import numba_threads
 from quaddqn.errors import QuaddqnError
-from quaddqn.raycast import Camera, DepthRenderer, render_reference
-from quaddqn.scene import Scene, SceneBatch, distance_to_obstacles
+from quaddqn.sim.raycast import Camera, DepthRenderer, render_reference
+from quaddqn.sim.scene import Scene, SceneBatch, distance_to_obstacles
 
 CLEARANCE_M = 0.3
 MAX_TILT_DEG = 10.0

@@ -14,7 +14,7 @@ from matplotlib.patches import Circle, Polygon, Rectangle  # noqa: E402
 
 from quaddqn.arena import Arena, Zone  # noqa: E402
 from quaddqn.files import atomic_write  # noqa: E402
-from quaddqn.scene import KIND_BOX, Scene  # noqa: E402
+from quaddqn.sim.scene import KIND_BOX, Scene  # noqa: E402
 
 OBSTACLE_COLOR = "#555555"
 MOVER_COLOR = "#d62728"

@@ -17,12 +17,12 @@ A cascade in the manner of PX4, all of it run every physics substep:
 4. **Body rates** (PID in angular-acceleration units, derivative on the measurement; the
    integrator is frozen while the mixer saturates) times the inertia, plus the gyroscopic term,
    gives the body torques.
-5. **Mixer** (X configuration, :mod:`quaddqn.dynamics` rotor order): thrusts per rotor, then
+5. **Mixer** (X configuration, :mod:`quaddqn.sim.dynamics` rotor order): thrusts per rotor, then
    desaturation as in PX4: roll and pitch first, then collective thrust, then yaw, which is
    scaled back until every motor is within its speed limits; speed command ``sqrt(T / k_f)``.
 
 Gains are in acceleration units, so one :class:`ControllerConfig` flies every
-:class:`~quaddqn.dynamics.QuadParams` whose motors are fast next to the rate loop.
+:class:`~quaddqn.sim.dynamics.QuadParams` whose motors are fast next to the rate loop.
 
 Setpoint rows ``(3,)`` per drone, by mode:
 
@@ -44,14 +44,14 @@ Controller state rows (:data:`CTRL_STATE_SIZE` float64 columns): heading setpoin
 body-rate integrals (rad) ``4:7``; previous measured body rates (rad/s) ``7:10``; gyro bias
 (rad/s) ``10:13``; wind (m/s, world) ``13:16``.
 
-Tuned values (:data:`DEFAULT_CONTROLLER` on :data:`~quaddqn.dynamics.GENERIC`, 500 Hz, noise
+Tuned values (:data:`DEFAULT_CONTROLLER` on :data:`~quaddqn.sim.dynamics.GENERIC`, 500 Hz, noise
 off; bounds tested in ``tests/test_control.py``): a forward-speed step 0 to 2 m/s from hover
 rises to 90 % in 0.60 s (bound :data:`SPEED_RISE_S`), stays within 5 % after 0.67 s (bound
 :data:`SPEED_SETTLE_S`) and overshoots by 3.2 % (bound :data:`SPEED_OVERSHOOT`), tilting to
 26 deg and holding altitude within 1 cm; yaw rates of 5 to 90 deg/s at 2 m/s are tracked within
 0.01 % in steady state, the course within 0.2 deg of the heading; roll commands of 5 to 20 deg
 give ``g tan(roll)`` within 0.1 %. With noise on (and 1 m/s gusts) altitude stays within 2 cm
-over 10 minutes. :data:`~quaddqn.dynamics.CRAZYFLIE` flies on the same gains.
+over 10 minutes. :data:`~quaddqn.sim.dynamics.CRAZYFLIE` flies on the same gains.
 """
 
 from __future__ import annotations
@@ -62,7 +62,8 @@ from dataclasses import astuple, dataclass
 import numpy as np
 from numba import njit
 
-from quaddqn.dynamics import (
+from quaddqn.errors import QuaddqnError
+from quaddqn.sim.dynamics import (
     GRAVITY_M_S2,
     P_ARM,
     P_IXX,
@@ -83,7 +84,6 @@ from quaddqn.dynamics import (
     quat_multiply,
     rotation_matrices,
 )
-from quaddqn.errors import QuaddqnError
 
 MODE_YAW_RATE = 0
 MODE_ROLL = 1
@@ -189,7 +189,7 @@ class NoiseConfig:
       (vertical at a third), acting through the air drag (default off; 1.0 m/s and 2 s make a
       gusty day for a 1 kg drone).
 
-    Bias and wind are stepped exactly once per :func:`~quaddqn.flight.fly` call (their
+    Bias and wind are stepped exactly once per :func:`~quaddqn.sim.flight.fly` call (their
     correlation times are long next to a control period), motor and gyro noise every substep.
     """
 

@@ -10,7 +10,7 @@ import trimesh
 
 from quaddqn.arena import Arena
 from quaddqn.errors import QuaddqnError
-from quaddqn.scene import Scene
+from quaddqn.sim.scene import Scene
 
 #: Largest gap (m) between a true cylinder and its tessellation (the polygon's sagitta).
 TESSELLATION_TOLERANCE_M = 0.004

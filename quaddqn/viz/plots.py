@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from quaddqn.errors import QuaddqnError  # noqa: E402
-from quaddqn.maps import save_figure  # noqa: E402
+from quaddqn.viz.maps import save_figure  # noqa: E402
 
 FIGURES = ("reward", "length", "success", "roll", "pitch", "yaw", "sharp")
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from quaddqn.errors import QuaddqnError
 from quaddqn.recording import Recording
-from quaddqn.views import EpisodeView
+from quaddqn.viz.views import EpisodeView
 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 

@@ -34,7 +34,7 @@ import numpy as np
 from numba import njit, prange
 
 from quaddqn.errors import QuaddqnError
-from quaddqn.scene import Scene, SceneBatch
+from quaddqn.sim.scene import Scene, SceneBatch
 
 #: Camera rigs: ``front`` is one camera; ``wide`` is the paper's future-work wide view, three
 #: cameras side by side in one image (left | front | right, so column 0 stays the body +y side).

@@ -15,8 +15,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
-from quaddqn.maps import MOVER_COLOR, box_corners, draw_scene  # noqa: E402
-from quaddqn.scene import KIND_BOX, KIND_CYLINDER, Scene  # noqa: E402
+from quaddqn.sim.scene import KIND_BOX, KIND_CYLINDER, Scene  # noqa: E402
+from quaddqn.viz.maps import MOVER_COLOR, box_corners, draw_scene  # noqa: E402
 
 
 class EpisodeView:

@@ -1,9 +1,9 @@
 """The batched flight step: controller, motors, rigid body and collision for N drones at once.
 
 :func:`fly` advances every active drone a number of physics substeps in one jitted call,
-parallel over drones. Each substep runs the cascaded controller (:mod:`quaddqn.control`) on the
-drone's noisy view of its state, the motor lag and the rigid body (:mod:`quaddqn.dynamics`),
-then checks the collision sphere against its world (:mod:`quaddqn.collision`). A drone that
+parallel over drones. Each substep runs the cascaded controller (:mod:`quaddqn.sim.control`) on the
+drone's noisy view of its state, the motor lag and the rigid body (:mod:`quaddqn.sim.dynamics`),
+then checks the collision sphere against its world (:mod:`quaddqn.sim.collision`). A drone that
 touches stops there for the rest of the call.
 
 Collision is checked every substep without a full scan of the world each time: a scan gives the
@@ -25,13 +25,13 @@ from collections.abc import Sequence
 import numpy as np
 from numba import njit, prange
 
-from quaddqn.collision import (
+from quaddqn.sim.collision import (
     Contact,
     contact_reference,
     nearest_surface,
     surface_contact,
 )
-from quaddqn.control import (
+from quaddqn.sim.control import (
     C_GYRO_BIAS,
     C_WIND,
     CTRL_STATE_SIZE,
@@ -43,7 +43,7 @@ from quaddqn.control import (
     control_kernel,
     control_reference,
 )
-from quaddqn.dynamics import (
+from quaddqn.sim.dynamics import (
     P_RADIUS,
     P_WMAX,
     P_WMIN,
@@ -53,7 +53,7 @@ from quaddqn.dynamics import (
     step_reference,
     substep_kernel,
 )
-from quaddqn.scene import SceneBatch
+from quaddqn.sim.scene import SceneBatch
 
 #: Standard normal draws per drone: per substep (4 motors, 3 gyro axes) and per call (3 gyro
 #: bias axes, 3 wind axes).
@@ -219,7 +219,7 @@ class Flight:
     """:func:`fly` prepared for repeated calls over the same ``n`` drones: the kernels'
     parameter arrays, the noise scales and the contact buffers are built once.
 
-    The :class:`~quaddqn.collision.Contact` a call returns is overwritten by the next call;
+    The :class:`~quaddqn.sim.collision.Contact` a call returns is overwritten by the next call;
     copy what must outlive it.
     """
 
@@ -314,9 +314,9 @@ def fly(
 
     ``world`` (N,) int64 picks each drone's world in ``batch``; ``state`` (N, 17) and ``ctrl``
     (N, 16) are C-contiguous float64 and updated in place; ``setpoints`` (N, 3) are read as
-    ``mode`` says (:mod:`quaddqn.control`) and held for the call; ``active`` (N,) bool (default
+    ``mode`` says (:mod:`quaddqn.sim.control`) and held for the call; ``active`` (N,) bool (default
     all) leaves the others untouched. The noise of the call is drawn from ``rng`` first (see
-    :func:`draw_noise`). Returns each drone's first :class:`~quaddqn.collision.Contact` of the
+    :func:`draw_noise`). Returns each drone's first :class:`~quaddqn.sim.collision.Contact` of the
     call; a drone with a contact keeps its state from that substep on. A caller that flies the
     same drones every step saves the preparation with :class:`Flight`.
     """

@@ -3,7 +3,7 @@
 What AirSim's ``getCollisionInfo`` reports, for a sphere of radius ``r`` centred at ``p``
 against the solid enclosure (floor, ceiling, four walls: the drone flies inside
 ``bounds``), boxes (vertical extrusions of a rotated rectangle) and vertical cylinders
-(:mod:`quaddqn.scene` layouts). Moving obstacles are wherever the scene batch put them last.
+(:mod:`quaddqn.sim.scene` layouts). Moving obstacles are wherever the scene batch put them last.
 
 Every primitive has a signed distance ``d`` from the sphere's centre (positive outside the
 solid, negative inside; for the enclosure, the distance to each face from inside). The nearest
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from quaddqn.scene import SceneBatch
+from quaddqn.sim.scene import SceneBatch
 
 #: Which surface a contact is on.
 SURFACE_BOUNDS = 0
