@@ -30,8 +30,8 @@ from quaddqn.config import read_toml
 from quaddqn.dqn import DQNConfig
 from quaddqn.env import NavConfig, QuadNavEnv
 from quaddqn.evaluate import run_episodes, summarise
+from quaddqn.runconfig import INIT_EPS_START, TrainConfig
 from quaddqn.sb3 import greedy_policy, make_dqn, set_epsilon
-from quaddqn.train import INIT_EPS_START, TrainConfig
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
 STEP_CAP = 10**7  # env steps a phase may take at most; the episode budget ends it first

@@ -189,6 +189,7 @@ def train(
     from quaddqn import arena as arenas
     from quaddqn import curriculum as curricula
     from quaddqn import train as training
+    from quaddqn.runconfig import TrainConfig, load_config_file
 
     runner = trainer = None
     if resume_dir is not None:
@@ -217,7 +218,7 @@ def train(
         layers = []
         chosen = None  # a [curriculum] table of the config files
         for config_file in config_files:
-            layer = training.load_config_file(config_file)
+            layer = load_config_file(config_file)
             if "curriculum" in layer:
                 chosen = curricula.parse(layer.pop("curriculum"), config_file.name)
             layers.append((config_file.name, layer))
@@ -229,7 +230,7 @@ def train(
         if num_envs is not None:
             overrides["run"]["num_envs"] = num_envs
         pretrained = init_ckpt is not None
-        data = training.TrainConfig.layer(layers, overrides, pretrained=pretrained)
+        data = TrainConfig.layer(layers, overrides, pretrained=pretrained)
         phases = None
         if curriculum and not pretrained:
             if chosen is None:
@@ -241,7 +242,7 @@ def train(
                 data["run"]["episodes"] = episodes or 0
                 data["run"]["steps"] = steps or 0
         source = " + ".join(f.name for f in config_files) or "config"
-        config = training.TrainConfig.from_dict(data, source=source)
+        config = TrainConfig.from_dict(data, source=source)
         if run_dir is None:
             zone_tag = (_zone_of(data) or "default").replace(",", "")
             stamp = time.strftime("%Y%m%d-%H%M%S")

@@ -112,7 +112,7 @@ def plan(
     command line's ``overrides``, later layers winning; a phase after the first explores as a
     run from a pretrained network does. The zone and budget are the phase's; ``episodes`` /
     ``steps`` (the command line's budget) are split over the phases in proportion to theirs."""
-    from quaddqn.train import TrainConfig
+    from quaddqn.runconfig import TrainConfig
 
     phases = curriculum.phases
     total = {"episodes": sum(p.episodes for p in phases), "steps": sum(p.steps for p in phases)}
@@ -209,7 +209,7 @@ class CurriculumRun:
     def create(cls, run_dir: Path, phases: list[tuple[str, dict]], seed: int) -> CurriculumRun:
         """A new curriculum run in ``run_dir``. Every phase's config is checked now, and the
         machine's compute choices (precision, layout) are made once, for all phases."""
-        from quaddqn.train import TrainConfig, resolve_compute
+        from quaddqn.runconfig import TrainConfig, resolve_compute
 
         checked = []
         for name, data in phases:
@@ -252,9 +252,11 @@ class CurriculumRun:
         ``interrupted`` true if a signal stopped it: ``--resume`` then continues there)."""
         from quaddqn import train as training
         from quaddqn.checkpoint import load_checkpoint, save_checkpoint
+        from quaddqn.runconfig import TrainConfig
+        from quaddqn.runfiles import RunLock
         from quaddqn.selection import describe_pick
 
-        lock = training.RunLock(self.run_dir)
+        lock = RunLock(self.run_dir)
         try:
             summary: dict = {}
             seed, n = self.state["seed"], len(self.phases)
@@ -265,7 +267,7 @@ class CurriculumRun:
                     trainer = training.resume(folder)
                     how = f"resuming at episode {trainer.episodes}"
                 else:
-                    config = training.TrainConfig.from_dict(
+                    config = TrainConfig.from_dict(
                         phase["config"], source=f"{self.run_dir / CURRICULUM_FILE}: {phase['name']}"
                     )
                     init = None

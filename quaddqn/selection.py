@@ -231,3 +231,106 @@ def describe_pick(payload: dict) -> str | None:
         f"{100 * numbers['success_rate']:.1f}% over {numbers['episodes']} episodes"
         + (f" ({by_zone})" if by_zone else "")
     )
+
+
+class Selector:
+    """What picks a run's ``best.pt``: its validations (``validation.csv``), the candidates it
+    keeps and their confirmation (``confirmation.csv``), or, without validation, the rolling
+    training score. The trainer calls it; it touches no state training uses (it flies its own
+    env), so a run with validation trains exactly as one without."""
+
+    def __init__(
+        self, run_dir: Path, env: NavConfig, run, zones: list[str], has_goal: Callable[[], bool]
+    ) -> None:
+        from quaddqn.runfiles import VALIDATION_COLUMNS
+
+        self.run_dir, self.env, self.run = Path(run_dir), env, run
+        self.zones, self._has_goal = list(zones), has_goal
+        self.columns = (*VALIDATION_COLUMNS, *zone_columns(self.zones))
+        self.best_score = -np.inf
+        self.validated_at = -1  # the episode count of the last validation
+        self.confirmed_at = -1  # ... and of the last confirmation
+        self.candidates = Candidates(self.run_dir / "candidates", run.confirm_top)
+
+    @property
+    def has_goal(self) -> bool:
+        """Whether the run's drones fly to goals (else the score is the mean return)."""
+        return self._has_goal()
+
+    def validate(self, greedy: Policy, payload: dict, episodes: int, global_step: int) -> dict:
+        """Fly ``greedy`` over the validation episodes; ``payload`` (the policy checkpoint)
+        becomes ``best.pt`` if it scores best so far; a row goes to ``validation.csv``.
+        Returns the summary, with ``best`` (whether it was) added."""
+        from quaddqn.files import append_csv_row
+        from quaddqn.runfiles import csv_header
+        from quaddqn.seeds import validation_seed
+
+        n = self.run.validate_episodes
+        rows = fly_validation(self.env, self.zones, greedy, n, validation_seed)
+        summary = summarise(rows)
+        score = validation_score(summary, self.has_goal)
+        best = score >= self.best_score  # ties go to the later, longer-trained network
+        payload = {**payload, "score": score, "validation": plain_numbers(summary)}
+        if best:
+            self.best_score = score
+            save_checkpoint(self.run_dir / "best.pt", payload)
+        self.candidates.offer(episodes, score, payload, rows)
+        self.validated_at = episodes
+        keys = ("success_rate", "collision_rate", "timeout_rate", "mean_return", "mean_length")
+        row = {
+            "episode": episodes,
+            "global_step": global_step,
+            **{k: summary[k] for k in keys},
+            "score": score,
+            "best": int(best),
+            **zone_success(summary, self.zones),
+        }
+        path = self.run_dir / "validation.csv"
+        append_csv_row(path, csv_header(path) or self.columns, row)  # an older run: its header
+        return {**summary, "best": best}
+
+    def confirm(self, episodes: int) -> dict | None:
+        """Re-fly the kept candidates on the confirmation episodes; ``best.pt`` becomes the one
+        that scores best over its validation and confirmation episodes together, and
+        ``confirmation.csv`` lists them all. Returns the chosen payload (``None``: none kept)."""
+        from quaddqn.agent import load_policy
+        from quaddqn.files import write_text
+        from quaddqn.seeds import confirmation_seed
+
+        n = self.run.confirm_episodes or self.run.validate_episodes
+
+        def fly(path: Path) -> list[dict]:
+            config, act = load_policy(path)
+            return fly_validation(config, self.zones, act, n, confirmation_seed)
+
+        best, table = self.candidates.confirm(fly, self.has_goal, self.zones)
+        if best is not None:
+            write_text(self.run_dir / "confirmation.csv", table)
+            save_checkpoint(self.run_dir / "best.pt", best)
+        self.confirmed_at = episodes
+        return best
+
+    def offer_rolling(self, score: float | None, payload) -> None:
+        """Without validation: ``best.pt`` is the network of the best rolling training score
+        (``payload()`` builds its checkpoint only when it is)."""
+        if score is not None and score > self.best_score:
+            self.best_score = score
+            save_checkpoint(self.run_dir / "best.pt", {**payload(), "score": score})
+
+    def pending(self, episodes: int) -> tuple[bool, bool]:
+        """Whether the run's end still owes a validation and a confirmation."""
+        validate = self.run.validate_every > 0 and self.validated_at != episodes
+        return validate, self.candidates.keep > 0 and self.confirmed_at != episodes
+
+    def counters(self) -> dict:
+        return {
+            "best_score": self.best_score,
+            "validated_at": self.validated_at,
+            "confirmed_at": self.confirmed_at,
+        }
+
+    def load_counters(self, counters: dict, candidates: list) -> None:
+        self.best_score = float(counters["best_score"])
+        self.validated_at = int(counters.get("validated_at", -1))
+        self.confirmed_at = int(counters.get("confirmed_at", -1))
+        self.candidates.load_state_dict(candidates)

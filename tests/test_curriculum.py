@@ -15,7 +15,8 @@ from quaddqn.checkpoint import load_checkpoint
 from quaddqn.cli import main
 from quaddqn.curriculum import Curriculum, CurriculumRun, Phase, builtin, parse, plan
 from quaddqn.errors import QuaddqnError
-from quaddqn.train import INIT_EPS_START, TrainConfig, Trainer
+from quaddqn.runconfig import INIT_EPS_START, TrainConfig
+from quaddqn.train import Trainer
 
 TINY = {
     "env": {"max_steps": 40},

@@ -45,7 +45,7 @@ def test_the_sums_give_the_paper_s_figures():
 def test_train_and_eval_name_the_columns_alike():
     from quaddqn.env import NavConfig
     from quaddqn.evaluate import run_episodes
-    from quaddqn.train import METRIC_COLUMNS
+    from quaddqn.runfiles import METRIC_COLUMNS
 
     assert set(COLUMNS) <= set(METRIC_COLUMNS)
     config = NavConfig(zone="A", max_steps=5)

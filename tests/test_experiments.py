@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from quaddqn.train import TrainConfig, load_config_file
+from quaddqn.runconfig import TrainConfig, load_config_file
 
 CONFIGS = Path(__file__).resolve().parents[1] / "experiments" / "configs"
 PHASES = ["wobbles_AB", "wobbles_D", "wobbles_all"]

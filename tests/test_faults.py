@@ -34,7 +34,8 @@ from quaddqn.cli import main
 from quaddqn.dqn import DQNConfig, DQNLearner
 from quaddqn.env import NavConfig
 from quaddqn.errors import QuaddqnError
-from quaddqn.train import RunConfig, TrainConfig, Trainer, resume
+from quaddqn.runconfig import RunConfig, TrainConfig
+from quaddqn.train import Trainer, resume
 
 NUM_ENVS = 2
 INTERVAL = 24  # env steps between checkpoints (12 steps of the two drones)

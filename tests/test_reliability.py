@@ -23,8 +23,9 @@ from quaddqn.cli import main
 from quaddqn.dqn import DQNConfig
 from quaddqn.env import NavConfig, NavVectorEnv
 from quaddqn.errors import QuaddqnError
+from quaddqn.runconfig import RunConfig, TrainConfig
 from quaddqn.sim.scene import distance_to_obstacles
-from quaddqn.train import RunConfig, TrainConfig, Trainer
+from quaddqn.train import Trainer
 
 CHILD_ENV = {**os.environ, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
 TINY_ENV = NavConfig(zone="A", max_steps=30, width=52, height=52, physics_hz=240.0)

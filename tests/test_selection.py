@@ -13,9 +13,10 @@ from test_train import _with_run, tiny_config
 from quaddqn.agent import load_policy
 from quaddqn.checkpoint import load_checkpoint, save_checkpoint
 from quaddqn.evaluate import run_episodes, summarise
+from quaddqn.runconfig import RunConfig
 from quaddqn.seeds import confirmation_seed, validation_seed
 from quaddqn.selection import describe_pick, validation_score
-from quaddqn.train import RunConfig, Trainer, resume
+from quaddqn.train import Trainer, resume
 
 
 def _rows(path: Path) -> list[dict]:

@@ -20,7 +20,8 @@ from quaddqn.checkpoint import load_checkpoint
 from quaddqn.cli import main
 from quaddqn.dqn import DQNConfig
 from quaddqn.env import NavConfig
-from quaddqn.train import RunConfig, TrainConfig, Trainer, resume
+from quaddqn.runconfig import RunConfig, TrainConfig
+from quaddqn.train import Trainer, resume
 
 TINY_DQN = DQNConfig(
     buffer_size=2000,
@@ -452,13 +453,14 @@ def test_resume_drops_validation_rows_written_after_the_checkpoint(tmp_path):
         out.write(f"{first.episodes + 2},999,1.0,0.0,0.0,1.0,10,1.0,1\n")
     again = resume(tmp_path / "run")
     assert path.read_text() == kept
-    assert again.validated_at == first.episodes and again.best_score == first.best_score
+    assert again.selector.validated_at == first.episodes
+    assert again.selector.best_score == first.selector.best_score
 
 
 def test_the_trainer_keeps_torch_on_the_threads_it_asked_for(tmp_path):
     code = (
         "import torch\n"
-        "from quaddqn.train import Trainer, TrainConfig, RunConfig\n"
+        "from quaddqn.train import Trainer\nfrom quaddqn.runconfig import TrainConfig, RunConfig\n"
         "from quaddqn.env import NavConfig\n"
         "config = TrainConfig(env=NavConfig(zone='A', max_steps=20),\n"
         "                     run=RunConfig(num_envs=2, episodes=1, threads=1))\n"
@@ -475,7 +477,7 @@ def test_the_trainer_keeps_torch_on_the_threads_it_asked_for(tmp_path):
 
 
 def test_plot_draws_validations_and_refuses_a_broken_validation_file(tmp_path):
-    from quaddqn.train import METRIC_COLUMNS
+    from quaddqn.runfiles import METRIC_COLUMNS
     from quaddqn.viz.plots import read_validation
 
     rows = [",".join(str(e) if c == "episode" else "1" for c in METRIC_COLUMNS) for e in (0, 1)]
@@ -496,7 +498,8 @@ def test_plot_draws_validations_and_refuses_a_broken_validation_file(tmp_path):
 
 
 def test_truncation_drops_a_row_a_kill_left_half_written(tmp_path):
-    from quaddqn.train import VALIDATION_COLUMNS, _truncate_csv
+    from quaddqn.runfiles import VALIDATION_COLUMNS
+    from quaddqn.runfiles import truncate_rows as _truncate_csv
 
     path = tmp_path / "validation.csv"
     whole = ",".join(VALIDATION_COLUMNS) + "\n" + "50,900,0.5,0.5,0.0,1.0,10,0.5,1\n"
@@ -533,3 +536,37 @@ def test_the_speed_choices_learn_what_the_plain_learner_learns(tmp_path):
         losses[name] = record
     assert len(losses["plain"]) == len(losses["fast"]) >= 20
     np.testing.assert_allclose(losses["fast"], losses["plain"], rtol=1e-4)
+
+
+def test_a_short_training_s_numbers_stay_put(tmp_path):
+    # tests/data/pinned_run.json: the same run (zones A,B, 240 env steps, fp32, one thread) as
+    # the trainer wrote it before the trainer, config and episode statistics were reorganised;
+    # the reorganisation changed no number (bit for bit on the CPU that wrote the file).
+    pinned = json.loads((Path(__file__).parent / "data" / "pinned_run.json").read_text())
+    dqn = {"buffer_size": 2000, "learning_starts": 64, "train_freq": 4, "batch_size": 8,
+           "target_update_interval": 50, "eps_decay_steps": 300, "hidden": 32,
+           "channels_last": True, "precision": "fp32"}  # fmt: skip
+    run = {"num_envs": 2, "episodes": 0, "steps": 240, "threads": 1, "validate_every": 4,
+           "validate_episodes": 4}  # fmt: skip
+    config = TrainConfig.from_dict(
+        {"env": {"zone": "A,B", "max_steps": 40}, "dqn": dqn, "run": run}
+    )
+    trainer = Trainer(config, tmp_path / "run", seed=5)
+    trainer.start()
+    losses, update = [], trainer.learner.update
+    trainer.learner.update = lambda batch: (out := update(batch), losses.append(out["td_loss"]))[0]
+    trainer.run(progress=False)
+    rows = _metrics(tmp_path / "run" / "metrics.csv")
+    assert len(rows) == len(pinned["metrics"])
+    for row, want in zip(rows, pinned["metrics"], strict=True):
+        for key, value in want.items():
+            try:
+                assert float(row[key]) == pytest.approx(float(value), rel=1e-5, abs=1e-9), key
+            except ValueError:
+                assert row[key] == value, key
+    np.testing.assert_allclose(losses, pinned["losses"], rtol=1e-3)
+    with open(tmp_path / "run" / "validation.csv", newline="") as handle:
+        validations = list(csv.DictReader(handle))
+    assert [v["episode"] for v in validations] == [v["episode"] for v in pinned["validation"]]
+    for got, want in zip(validations, pinned["validation"], strict=True):
+        assert float(got["success_rate"]) == float(want["success_rate"])

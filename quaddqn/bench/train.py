@@ -26,7 +26,8 @@ import torch
 
 from quaddqn.bench import numba_threads
 from quaddqn.errors import QuaddqnError
-from quaddqn.train import TrainConfig, Trainer
+from quaddqn.runconfig import TrainConfig
+from quaddqn.train import Trainer
 
 WARMUP_STEPS = 400  # env steps of learning before the timing
 
