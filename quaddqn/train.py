@@ -123,6 +123,7 @@ class Trainer:
         self.global_step = 0
         self.episodes = 0
         self.zone_names = list(self.env.sim.zone_names)
+
         def has_goal() -> bool:
             return bool(self.env.sim.routes.has_goal(np.arange(cfg.run.num_envs)).any())
 
