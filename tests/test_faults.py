@@ -25,52 +25,24 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from conftest import TINY_ENV, TINY_FAULT_DQN, toml_text
 
 import quaddqn.checkpoint as checkpoint
 import quaddqn.files as files
 from quaddqn.agent import load_policy
 from quaddqn.checkpoint import load_checkpoint
 from quaddqn.cli import main
-from quaddqn.dqn import DQNConfig, DQNLearner
-from quaddqn.env import NavConfig
+from quaddqn.dqn import DQNLearner
 from quaddqn.errors import QuaddqnError
 from quaddqn.runconfig import RunConfig, TrainConfig
 from quaddqn.train import Trainer, resume
 
 NUM_ENVS = 2
 INTERVAL = 24  # env steps between checkpoints (12 steps of the two drones)
-TINY_ENV = NavConfig(zone="A", max_steps=30, width=52, height=52, physics_hz=240.0)
-TINY_DQN = DQNConfig(
-    buffer_size=500,
-    learning_starts=32,
-    train_freq=16,
-    batch_size=8,
-    target_update_interval=50,
-    eps_decay_steps=300,
-    hidden=32,
-    precision="fp32",
+TINY_DQN = TINY_FAULT_DQN
+TINY_TOML = toml_text(
+    TINY_ENV, TINY_DQN, num_envs=NUM_ENVS, threads=1, checkpoint_interval=INTERVAL
 )
-TINY_TOML = f"""
-[env]
-zone = "A"
-max_steps = 30
-width = 52
-height = 52
-physics_hz = 240.0
-[dqn]
-buffer_size = 500
-learning_starts = 32
-train_freq = 16
-batch_size = 8
-target_update_interval = 50
-eps_decay_steps = 300
-hidden = 32
-precision = "fp32"
-[run]
-num_envs = {NUM_ENVS}
-threads = 1
-checkpoint_interval = {INTERVAL}
-"""
 CHILD_ENV = {
     **os.environ,
     "OMP_NUM_THREADS": "1",

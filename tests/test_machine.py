@@ -112,7 +112,7 @@ def test_configs_written_before_precision_keep_their_bf16_setting():
 def test_a_run_folder_records_the_resolved_choice(tmp_path):
     from dataclasses import replace
 
-    from test_train import tiny_config
+    from conftest import tiny_config
 
     from quaddqn.train import Trainer
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from conftest import TINY_ENV
 
 from quaddqn import arena as arenas
 from quaddqn.agent import load_policy
@@ -28,7 +29,7 @@ from quaddqn.sim.scene import distance_to_obstacles
 from quaddqn.train import Trainer
 
 CHILD_ENV = {**os.environ, "OMP_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
-TINY_ENV = NavConfig(zone="A", max_steps=30, width=52, height=52, physics_hz=240.0)
+# The fault tests' env; a learner with fewer, later updates (only loading and saving matter here).
 TINY_DQN = DQNConfig(
     buffer_size=300, learning_starts=16, train_freq=16, batch_size=8, hidden=32, precision="fp32"
 )

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_train import _with_run, tiny_config
+from conftest import tiny_config, with_run
 
 from quaddqn.agent import load_policy
 from quaddqn.checkpoint import load_checkpoint, save_checkpoint
@@ -25,7 +25,7 @@ def _rows(path: Path) -> list[dict]:
 
 
 def _episodes(zone: str, episodes: int, **run):
-    return _with_run(tiny_config(1, zone=zone), steps=0, episodes=episodes, validate_every=4, **run)
+    return with_run(tiny_config(1, zone=zone), steps=0, episodes=episodes, validate_every=4, **run)
 
 
 def test_validation_splits_its_episodes_evenly_over_the_zones(tmp_path):
@@ -98,7 +98,7 @@ def test_a_run_stopped_before_its_confirmation_confirms_when_resumed(tmp_path):
     straight.run(progress=False)
 
     # Split at a validation: the first leg's validations are the straight run's first ones.
-    first = Trainer(_with_run(config, episodes=8), tmp_path / "split", seed=4)
+    first = Trainer(with_run(config, episodes=8), tmp_path / "split", seed=4)
     first.start()
     first.run(progress=False)
     resume(tmp_path / "split", episodes=16).run(progress=False)

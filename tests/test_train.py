@@ -15,41 +15,12 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from conftest import tiny_config, with_run
 
 from quaddqn.checkpoint import load_checkpoint
 from quaddqn.cli import main
-from quaddqn.dqn import DQNConfig
-from quaddqn.env import NavConfig
-from quaddqn.runconfig import RunConfig, TrainConfig
+from quaddqn.runconfig import TrainConfig
 from quaddqn.train import Trainer, resume
-
-TINY_DQN = DQNConfig(
-    buffer_size=2000,
-    learning_starts=64,
-    train_freq=4,
-    batch_size=8,
-    target_update_interval=50,
-    eps_decay_steps=300,
-    hidden=32,
-    precision="fp32",
-)
-
-
-def tiny_config(steps: int, zone: str = "A", policy_average: float = 0.0) -> TrainConfig:
-    from dataclasses import replace
-
-    return TrainConfig(
-        env=NavConfig(zone=zone, max_steps=40),
-        dqn=replace(TINY_DQN, policy_average=policy_average),
-        run=RunConfig(
-            num_envs=2,
-            episodes=0,
-            steps=steps,
-            threads=1,
-            checkpoint_interval=10_000,
-            best_window=5,
-        ),
-    )
 
 
 def _metrics(path: Path) -> list[dict]:
@@ -373,12 +344,6 @@ def test_init_starts_from_the_checkpoint_and_explores_from_a_lower_epsilon(tmp_p
         torch.testing.assert_close(pretrained[key], started[key], rtol=0, atol=0)
 
 
-def _with_run(config: TrainConfig, **run) -> TrainConfig:
-    from dataclasses import replace
-
-    return replace(config, run=replace(config.run, **run))
-
-
 @pytest.mark.parametrize("average", [0.0, 0.9])  # the policy: the online net, its average
 def test_validation_picks_best_pt_on_its_own_seeds_and_leaves_training_alone(tmp_path, average):
     from quaddqn.agent import load_policy
@@ -386,11 +351,11 @@ def test_validation_picks_best_pt_on_its_own_seeds_and_leaves_training_alone(tmp
     from quaddqn.seeds import validation_seed
 
     config = tiny_config(400, policy_average=average)
-    plain = Trainer(_with_run(config, validate_every=0), tmp_path / "plain", seed=5)
+    plain = Trainer(with_run(config, validate_every=0), tmp_path / "plain", seed=5)
     plain.start()
     plain.run(progress=False)
     checked = Trainer(
-        _with_run(config, validate_every=4, validate_episodes=6), tmp_path / "val", seed=5
+        with_run(config, validate_every=4, validate_episodes=6), tmp_path / "val", seed=5
     )
     checked.start()
     checked.run(progress=False)
@@ -443,7 +408,7 @@ def test_validation_seeds_lie_apart_from_evaluation_seeds():
 
 
 def test_resume_drops_validation_rows_written_after_the_checkpoint(tmp_path):
-    config = _with_run(tiny_config(200), validate_every=3, validate_episodes=2)
+    config = with_run(tiny_config(200), validate_every=3, validate_episodes=2)
     first = Trainer(config, tmp_path / "run", seed=1)
     first.start()
     first.run(progress=False)
