@@ -2,11 +2,10 @@
 
 import os
 
-# OpenMP workers that spin while they wait collapse throughput on a shared 2-core machine (a
-# descheduled team member stalls the whole parallel region); set before Numba or torch load it.
+# OpenMP workers sleep while they wait (a spinning, descheduled team member stalls a shared
+# machine), after a short spin that spares back-to-back parallel calls a wake-up each
+# (benchmarks/README.md); set before Numba or torch load OpenMP.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-# ... but a short spin before sleeping keeps back-to-back parallel calls from paying a wake-up
-# each (measured: 2-thread render speed-up 1.06-1.34x without, 1.59-1.74x with).
 os.environ.setdefault("GOMP_SPINCOUNT", "100000")
 
 from quaddqn.errors import QuaddqnError  # noqa: E402
