@@ -27,6 +27,23 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+class InvalidValue(QuaddqnError):
+    """A config value out of its range: ``"{table} config: {key}: must be {rule}, got {value}"``
+    when the dataclass is built directly; :func:`from_dict` names the file and key path instead."""
+
+    def __init__(self, table: str, key: str, rule: str, value: Any) -> None:
+        self.key, self.rule, self.value = key, rule, value
+        super().__init__(f"{table} config: {key}: must be {rule}, got {value!r}")
+
+
+def check(table: str, obj: Any, rules: list[tuple[bool, str, str]]) -> None:
+    """Raise :class:`InvalidValue` for the first ``(ok, key, rule)`` that is not ``ok``: the one
+    way every config dataclass checks its values (in ``__post_init__``)."""
+    for ok, key, rule in rules:
+        if not ok:
+            raise InvalidValue(table, key, rule, getattr(obj, key, None))
+
+
 def merge(base: dict, extra: dict) -> dict:
     """``base`` with ``extra`` layered over it: tables merge key by key, other values replace."""
     out = dict(base)
@@ -54,6 +71,9 @@ def from_dict(cls: type[T], data: Any, source: str = "config", path: str = "") -
             values[f.name] = _coerce(hints[f.name], data[f.name], source, key)
     try:
         return cls(**values)
+    except InvalidValue as exc:
+        key = f"{path}.{exc.key}" if path else exc.key
+        raise where(source, key, f"must be {exc.rule}, got {exc.value!r}") from None
     except (TypeError, ValueError) as exc:
         raise where(source, path, str(exc)) from None
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import itertools
-import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -30,7 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from quaddqn.errors import QuaddqnError
+from quaddqn import config as configs
+from quaddqn.errors import where
 from quaddqn.schedules import epsilon_greedy
 
 #: Convolutions of the trunk: (out channels, kernel, stride).
@@ -227,33 +227,34 @@ class DQNConfig:
         return self.precision != "auto" and self.channels_last is not None
 
     def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
-        """Raise :class:`QuaddqnError` naming the key of the first value out of range."""
-        checks = {
-            "lr": self.lr > 0,
-            "adam_eps": self.adam_eps > 0,
-            "gamma": 0.0 <= self.gamma <= 1.0,
-            "batch_size": self.batch_size >= 1,
-            "buffer_size": self.buffer_size >= 1,
-            "learning_starts": self.learning_starts >= 0,
-            "train_freq": self.train_freq >= 1,
-            "gradient_steps": self.gradient_steps >= 1,
-            "target_update_interval": self.target_update_interval >= 1,
-            "tau": 0.0 < self.tau <= 1.0,
-            "policy_average": 0.0 <= self.policy_average < 1.0,
-            "eps_start": 0.0 <= self.eps_start <= 1.0,
-            "eps_end": 0.0 <= self.eps_end <= 1.0,
-            "eps_decay_steps": self.eps_decay_steps >= 0,
-            "eps_fraction": self.eps_fraction is None or 0.0 <= self.eps_fraction <= 1.0,
-            "n_step": self.n_step >= 1,
-            "hidden": self.hidden >= 1,
-            "precision": self.precision in ("auto", "fp32", "bf16"),
-        }
-        for key, ok in checks.items():
-            if not ok:
-                raise _config_error("", key, f"out of range: {getattr(self, key)!r}")
+        configs.check(
+            "dqn",
+            self,
+            [
+                (self.lr > 0, "lr", "> 0"),
+                (self.adam_eps > 0, "adam_eps", "> 0"),
+                (0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]"),
+                (self.batch_size >= 1, "batch_size", ">= 1"),
+                (self.buffer_size >= 1, "buffer_size", ">= 1"),
+                (self.learning_starts >= 0, "learning_starts", ">= 0"),
+                (self.train_freq >= 1, "train_freq", ">= 1"),
+                (self.gradient_steps >= 1, "gradient_steps", ">= 1"),
+                (self.target_update_interval >= 1, "target_update_interval", ">= 1"),
+                (0.0 < self.tau <= 1.0, "tau", "in (0, 1]"),
+                (0.0 <= self.policy_average < 1.0, "policy_average", "in [0, 1)"),
+                (0.0 <= self.eps_start <= 1.0, "eps_start", "in [0, 1]"),
+                (0.0 <= self.eps_end <= 1.0, "eps_end", "in [0, 1]"),
+                (self.eps_decay_steps >= 0, "eps_decay_steps", ">= 0"),
+                (
+                    self.eps_fraction is None or 0.0 <= self.eps_fraction <= 1.0,
+                    "eps_fraction",
+                    "in [0, 1]",
+                ),
+                (self.n_step >= 1, "n_step", ">= 1"),
+                (self.hidden >= 1, "hidden", ">= 1"),
+                (self.precision in ("auto", "fp32", "bf16"), "precision", "auto, fp32 or bf16"),
+            ],
+        )
 
     def epsilon_decay_steps(self, total_steps: int | None) -> int:
         """Env steps of the epsilon decay: ``eps_fraction * total_steps`` if both are set."""
@@ -266,14 +267,10 @@ class DQNConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], source: str = "") -> DQNConfig:
-        """A config from ``data``; missing keys keep their defaults.
-
-        Raises :class:`QuaddqnError` naming ``source`` and the key for an unknown key, a value of
-        the wrong type, or one out of range.
-        """
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        values: dict[str, Any] = {}
+    def from_dict(cls, data: dict[str, Any], source: str = "", path: str = "") -> DQNConfig:
+        """A config from ``data``; missing keys keep their defaults. An unknown key, a value of
+        the wrong type or out of range is a :class:`QuaddqnError` naming ``source`` and the key
+        (:func:`quaddqn.config.from_dict`)."""
         data = dict(data)
         # The frame stack is the env's ([env] frame_stack, the observation's shape): configs
         # and checkpoints written before kept a copy here (TrainConfig checks that it agreed).
@@ -283,39 +280,10 @@ class DQNConfig:
             # resume, and their checkpoints load, in the precision they were trained in.
             legacy = data.pop("bf16")
             if not isinstance(legacy, bool):
-                raise _config_error(source, "bf16", f"expected bool, got {legacy!r}")
+                key = f"{path}.bf16" if path else "bf16"
+                raise where(source, key, f"must be true or false, got {legacy!r}")
             data["precision"] = "bf16" if legacy else "fp32"
-        for key, value in data.items():
-            if key not in fields:
-                raise _config_error(source, key, f"unknown key (known: {', '.join(fields)})")
-            values[key] = _coerce(fields[key], value, source)
-        try:
-            return cls(**values)
-        except QuaddqnError as exc:
-            raise _config_error(source, "", str(exc)) from None
-
-
-def _config_error(source: str, key: str, message: str) -> QuaddqnError:
-    prefix = f"{source}: " if source else ""
-    key_part = f"{key}: " if key else ""
-    return QuaddqnError(f"{prefix}{key_part}{message}")
-
-
-def _coerce(field: dataclasses.Field, value: Any, source: str) -> Any:
-    """``value`` as the field's type (an int is accepted for a float); else QuaddqnError."""
-    kind = field.type.removesuffix(" | None")
-    if value is None and kind != field.type:
-        return None
-    is_number = isinstance(value, int | float) and not isinstance(value, bool)
-    if kind == "bool" and isinstance(value, bool):
-        return value
-    if kind == "int" and is_number and isinstance(value, int):
-        return value
-    if kind == "float" and is_number and math.isfinite(value):
-        return float(value)
-    if kind == "str" and isinstance(value, str):
-        return value
-    raise _config_error(source, field.name, f"expected {field.type}, got {value!r}")
+        return configs.from_dict(cls, data, source, path)
 
 
 class DQNLearner:

@@ -147,9 +147,7 @@ class NavConfig:
             (0 <= self.depth_dropout < 1, "depth_dropout", "in [0, 1)"),
             (self.depth_noise_rel >= 0, "depth_noise_rel", ">= 0"),
         ]
-        for ok, key, rule in checks:
-            if not ok:
-                raise QuaddqnError(f"env config: {key}: must be {rule}, got {getattr(self, key)!r}")
+        configs.check("env", self, checks)
 
     @property
     def substeps(self) -> int:

@@ -38,35 +38,33 @@ class RunConfig:
     # and the learner take turns, so each uses them all while the other waits)
 
     def __post_init__(self) -> None:
-        if self.num_envs < 1:
-            raise QuaddqnError(f"run config: num_envs: must be >= 1, got {self.num_envs}")
-        if self.episodes <= 0 and self.steps <= 0:
-            raise QuaddqnError("run config: episodes or steps: give at least one budget")
-        for key in ("episodes", "steps"):
-            if getattr(self, key) < 0:
-                raise QuaddqnError(f"run config: {key}: must be >= 0, got {getattr(self, key)}")
-        if self.checkpoint_interval < 1:
-            raise QuaddqnError("run config: checkpoint_interval: must be >= 1")
-        for key in ("validate_every", "best_window"):
-            if getattr(self, key) < 0:
-                raise QuaddqnError(f"run config: {key}: must be >= 0, got {getattr(self, key)}")
-        if self.validate_every > 0 and not 1 <= self.validate_episodes < VALIDATION_SET_SIZE:
-            raise QuaddqnError(
-                f"run config: validate_episodes: must be in [1, {VALIDATION_SET_SIZE}), "
-                f"got {self.validate_episodes}"
-            )
-        for key in ("confirm_top", "confirm_episodes"):
-            if getattr(self, key) < 0:
-                raise QuaddqnError(f"run config: {key}: must be >= 0, got {getattr(self, key)}")
-        if self.confirm_episodes >= VALIDATION_SET_SIZE:
-            raise QuaddqnError(
-                f"run config: confirm_episodes: must be below {VALIDATION_SET_SIZE}, "
-                f"got {self.confirm_episodes}"
-            )
-        if self.confirm_top > 0 and self.validate_every == 0:
-            raise QuaddqnError(
-                "run config: confirm_top: confirms validated networks; set validate_every > 0"
-            )
+        n = VALIDATION_SET_SIZE
+        configs.check(
+            "run",
+            self,
+            [
+                (self.num_envs >= 1, "num_envs", ">= 1"),
+                (self.episodes >= 0, "episodes", ">= 0"),
+                (self.steps >= 0, "steps", ">= 0"),
+                (self.episodes > 0 or self.steps > 0, "episodes", "> 0, or steps > 0 (a budget)"),
+                (self.checkpoint_interval >= 1, "checkpoint_interval", ">= 1"),
+                (self.validate_every >= 0, "validate_every", ">= 0"),
+                (self.best_window >= 0, "best_window", ">= 0"),
+                (
+                    self.validate_every == 0 or 1 <= self.validate_episodes < n,
+                    "validate_episodes",
+                    f"in [1, {n})",
+                ),
+                (self.confirm_top >= 0, "confirm_top", ">= 0"),
+                (0 <= self.confirm_episodes < n, "confirm_episodes", f"in [0, {n})"),
+                (
+                    self.confirm_top == 0 or self.validate_every > 0,
+                    "confirm_top",
+                    "0 without validation (it confirms validated networks: validate_every > 0)",
+                ),
+                (self.threads >= 0, "threads", ">= 0 (0: every usable core)"),
+            ],
+        )
 
 
 @dataclass(frozen=True)
@@ -94,7 +92,7 @@ class TrainConfig:
             raise QuaddqnError(f"{source}: {unknown[0]}: unknown table (use env, dqn, run)")
         data = _frame_stack_in_env(data, source)
         env = configs.from_dict(NavConfig, data.get("env", {}), source, "env")
-        dqn = DQNConfig.from_dict(data.get("dqn", {}), source=source)
+        dqn = DQNConfig.from_dict(data.get("dqn", {}), source=source, path="dqn")
         run = configs.from_dict(RunConfig, data.get("run", {}), source, "run")
         return cls(env=env, dqn=dqn, run=run)
 

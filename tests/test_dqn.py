@@ -230,11 +230,11 @@ def test_config_round_trip_and_refusals():
     assert DQNConfig.from_dict({"lr": 1}).lr == 1.0  # an int is fine for a float
     with pytest.raises(QuaddqnError, match=r"run\.toml: learning_rate: unknown key"):
         DQNConfig.from_dict({"learning_rate": 1e-3}, source="run.toml")
-    with pytest.raises(QuaddqnError, match=r"run\.toml: batch_size: expected int"):
+    with pytest.raises(QuaddqnError, match=r"run\.toml: batch_size: must be an integer"):
         DQNConfig.from_dict({"batch_size": 32.5}, source="run.toml")
-    with pytest.raises(QuaddqnError, match=r"dueling: expected bool"):
+    with pytest.raises(QuaddqnError, match=r"dueling: must be true or false"):
         DQNConfig.from_dict({"dueling": 1})
-    with pytest.raises(QuaddqnError, match=r"run\.toml: gamma: out of range"):
+    with pytest.raises(QuaddqnError, match=r"run\.toml: gamma: must be in \[0, 1\], got 1\.5"):
         DQNConfig.from_dict({"gamma": 1.5}, source="run.toml")
     assert DQNConfig(eps_fraction=0.1).epsilon_decay_steps(200_000) == 20_000
     assert DQNConfig(eps_decay_steps=123).epsilon_decay_steps(200_000) == 123

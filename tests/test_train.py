@@ -535,3 +535,21 @@ def test_a_short_training_s_numbers_stay_put(tmp_path):
     assert [v["episode"] for v in validations] == [v["episode"] for v in pinned["validation"]]
     for got, want in zip(validations, pinned["validation"], strict=True):
         assert float(got["success_rate"]) == float(want["success_rate"])
+
+
+@pytest.mark.parametrize(
+    ("table", "key", "value", "rule"),
+    [
+        ("env", "frame_stack", 0, "must be >= 1, got 0"),
+        ("dqn", "gamma", 1.5, "must be in [0, 1], got 1.5"),
+        ("dqn", "precision", "fp16", "must be auto, fp32 or bf16, got 'fp16'"),
+        ("run", "num_envs", 0, "must be >= 1, got 0"),
+        ("run", "threads", -1, "must be >= 0 (0: every usable core), got -1"),
+    ],
+)
+def test_every_table_refuses_a_value_out_of_range_the_same_way(table, key, value, rule):
+    from quaddqn.errors import QuaddqnError
+
+    with pytest.raises(QuaddqnError) as info:
+        TrainConfig.from_dict({table: {key: value}}, source="my.toml")
+    assert str(info.value) == f"my.toml: {table}.{key}: {rule}"
