@@ -206,12 +206,12 @@ def cached_probe(cpu: CPU) -> str:
     times = time_precisions()
     answer = "bf16" if times["bf16"] < 0.9 * times["fp32"] else "fp32"
     cache[key] = answer
+    from quaddqn.errors import QuaddqnError
+    from quaddqn.files import write_text
+
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(cache, indent=1))
-        os.replace(tmp, path)
-    except OSError:
+        write_text(path, json.dumps(cache, indent=1))
+    except QuaddqnError:
         pass
     return answer
 
