@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from quaddqn import generate
 from quaddqn.errors import QuaddqnError, where
 from quaddqn.sim.scene import KIND_BOX, KIND_CYLINDER, Scene, distance_to_obstacles
 
@@ -51,6 +52,7 @@ class Zone:
     ``goals`` is ``(k, 3)``; empty for an avoid-only zone (no goal: the paper's primitive
     training). ``checkpoints`` is ``(c, 4)``: position (m) and radius (m), in route order.
     ``movable_boxes``/``movable_cylinders`` mark which obstacles ``obstacle_xy_m`` may shift.
+    ``generate`` (a :class:`~quaddqn.generate.Generator`) draws more obstacles every episode.
     """
 
     name: str
@@ -64,11 +66,21 @@ class Zone:
     goal_radius_m: float
     checkpoints: np.ndarray
     randomize: Randomize
+    generate: generate.Generator | None = None
+    source: str = ""
 
     @property
     def has_goal(self) -> bool:
         """Whether the zone has a goal (otherwise it is avoid-only)."""
         return len(self.goals) > 0
+
+    def capacity(self) -> tuple[int, int]:
+        """The most boxes and cylinders one of this zone's layouts can hold."""
+        boxes, cylinders = len(self.scene.boxes), len(self.scene.cylinders)
+        if self.generate is not None:
+            more_boxes, more_cylinders = self.generate.capacity(self.scene.bounds)
+            boxes, cylinders = boxes + more_boxes, cylinders + more_cylinders
+        return boxes, cylinders
 
 
 @dataclass(frozen=True)
@@ -436,6 +448,8 @@ def _zone(reader: _Reader, name: str, arena_bounds: np.ndarray, shared: tuple) -
         _check_point(item, "position", position, scene)
         checkpoints.append([*position, radius])
     randomize = _randomize(reader.sub("randomize"))
+    sub = reader.sub("generate")
+    generator = None if sub is None else generate.parse(sub, bounds)
     reader.done()
 
     for i, box in enumerate(boxes):
@@ -463,6 +477,8 @@ def _zone(reader: _Reader, name: str, arena_bounds: np.ndarray, shared: tuple) -
         goal_radius_m=goal_radius,
         checkpoints=np.array(checkpoints).reshape(-1, 4),
         randomize=randomize,
+        generate=generator,
+        source=reader.source,
     )
 
 
@@ -493,6 +509,9 @@ def parse(raw: dict, source: str, default_name: str = "arena") -> Arena:
             raise top.error(f"zones.{zone_name}", "zone names use letters, digits, - and _")
         reader = _Reader(zones_raw[zone_name], source, f"zones.{zone_name}")
         zones[zone_name] = _zone(reader, zone_name, bounds, shared)
+    for zone in zones.values():
+        if zone.generate is not None:  # a generator that cannot draw fails now, not mid-run
+            _generated_episode(zone, np.random.default_rng(0))
     default_zone = top.text("default_zone", next(iter(zones)))
     if default_zone not in zones:
         raise top.error("default_zone", f"names no zone: {default_zone!r}")
@@ -511,37 +530,29 @@ def parse(raw: dict, source: str, default_name: str = "arena") -> Arena:
 
 
 def sample_episode(zone: Zone, rng: np.random.Generator) -> Episode:
-    """Draw one layout of ``zone``: shifted obstacles, start pose and goal, within its ranges.
+    """Draw one layout of ``zone``: shifted obstacles, start pose and goal, within its ranges,
+    and a generated zone's obstacles.
 
     Layouts whose start, goal or checkpoints lose their clearance are redrawn (at most
-    :data:`MAX_LAYOUT_TRIES` times, then the nominal layout is used).
+    :data:`MAX_LAYOUT_TRIES` times, then the nominal layout is used). A generated zone redraws
+    until its route is feasible (:func:`quaddqn.generate.feasible`), at most its generator's
+    ``tries`` times, and then fails naming the file and the zone's ``generate`` table.
     """
-    r = zone.randomize
+    if zone.generate is not None:
+        return _generated_episode(zone, rng)
     for _ in range(MAX_LAYOUT_TRIES):
-        boxes = zone.scene.boxes.copy()
-        cylinders = zone.scene.cylinders.copy()
-        if r.obstacle_xy_m > 0:
-            boxes[:, 0:2] += (
-                _uniform(rng, r.obstacle_xy_m, (len(boxes), 2)) * zone.movable_boxes[:, None]
-            )
-            cylinders[:, 0:2] += (
-                _uniform(rng, r.obstacle_xy_m, (len(cylinders), 2))
-                * zone.movable_cylinders[:, None]
-            )
-        scene = Scene(zone.scene.bounds, boxes, cylinders, zone.scene.movers)
-        start = zone.start.copy()
-        start[:2] += _uniform(rng, np.array(r.start_xy_m), (2,))
-        yaw = zone.start_yaw_rad + math.radians(float(_uniform(rng, r.start_yaw_deg, ())))
-        goal = None
-        if zone.has_goal:
-            goal = zone.goals[rng.integers(len(zone.goals))].copy()
-            goal[:2] += _uniform(rng, np.array(r.goal_xy_m), (2,))
+        scene = _shifted(zone, rng)
+        start, yaw, goal = _start_and_goal(zone, rng)
         points = [start] + ([goal] if goal is not None else []) + list(zone.checkpoints[:, :3])
         if all(_clear(scene, p) for p in points):
             break
     else:
         scene, start, yaw = zone.scene, zone.start.copy(), zone.start_yaw_rad
         goal = zone.goals[0].copy() if zone.has_goal else None
+    return _episode(zone, scene, start, yaw, goal)
+
+
+def _episode(zone: Zone, scene: Scene, start, yaw: float, goal) -> Episode:
     return Episode(
         zone=zone.name,
         scene=scene,
@@ -553,6 +564,62 @@ def sample_episode(zone: Zone, rng: np.random.Generator) -> Episode:
     )
 
 
+def _shifted(zone: Zone, rng: np.random.Generator) -> Scene:
+    """The zone's own obstacles, the movable ones shifted within ``obstacle_xy_m``."""
+    r = zone.randomize
+    boxes = zone.scene.boxes.copy()
+    cylinders = zone.scene.cylinders.copy()
+    if r.obstacle_xy_m > 0:
+        boxes[:, 0:2] += (
+            _uniform(rng, r.obstacle_xy_m, (len(boxes), 2)) * zone.movable_boxes[:, None]
+        )
+        cylinders[:, 0:2] += (
+            _uniform(rng, r.obstacle_xy_m, (len(cylinders), 2)) * zone.movable_cylinders[:, None]
+        )
+    return Scene(zone.scene.bounds, boxes, cylinders, zone.scene.movers)
+
+
+def _start_and_goal(zone: Zone, rng: np.random.Generator):
+    """A start position, start yaw (rad) and goal (``None`` if avoid-only) within the ranges."""
+    r = zone.randomize
+    start = zone.start.copy()
+    start[:2] += _uniform(rng, np.array(r.start_xy_m), (2,))
+    yaw = zone.start_yaw_rad + math.radians(float(_uniform(rng, r.start_yaw_deg, ())))
+    goal = None
+    if zone.has_goal:
+        goal = zone.goals[rng.integers(len(zone.goals))].copy()
+        goal[:2] += _uniform(rng, np.array(r.goal_xy_m), (2,))
+    return start, yaw, goal
+
+
+def _generated_episode(zone: Zone, rng: np.random.Generator) -> Episode:
+    g = zone.generate
+    for _ in range(g.tries):
+        base = _shifted(zone, rng)
+        start, yaw, goal = _start_and_goal(zone, rng)
+        layout = generate.draw(g, zone.scene.bounds, start, goal, rng)
+        nb, nc = len(base.boxes), len(base.cylinders)
+        movers = layout.movers.copy()
+        movers[:, 1] += np.where(movers[:, 0] == KIND_BOX, nb, nc)
+        scene = Scene(
+            zone.scene.bounds,
+            np.vstack([base.boxes, layout.boxes]),
+            np.vstack([base.cylinders, layout.cylinders]),
+            np.vstack([base.movers, movers]),
+        )
+        route = [start, *zone.checkpoints[:, :3]] + ([goal] if goal is not None else [])
+        clear = all(_clear(scene, p) for p in route)
+        if clear and (len(route) < 2 or generate.feasible(g, scene, route)):
+            return _episode(zone, scene, start, yaw, goal)
+    raise where(
+        zone.source,
+        f"zones.{zone.name}.generate",
+        f"no feasible layout in {g.tries} draws (a route {g.clearance_m:g} m wide from the "
+        "start through the checkpoints to the goal): fewer or smaller obstacles, wider gap_m, "
+        "or more tries",
+    )
+
+
 def _uniform(rng: np.random.Generator, half_range: Any, shape: tuple) -> np.ndarray:
     return rng.uniform(-1.0, 1.0, size=shape) * half_range
 
@@ -561,3 +628,106 @@ def _clear(scene: Scene, point: np.ndarray) -> bool:
     lo, hi = scene.bounds
     inside = np.all(point - lo >= POINT_CLEARANCE_M) and np.all(hi - point >= POINT_CLEARANCE_M)
     return bool(inside) and distance_to_obstacles(scene, point) >= POINT_CLEARANCE_M
+
+
+# --------------------------------------------------------------------------- frozen layouts
+
+
+def layout_seed_rng(seed: int) -> np.random.Generator:
+    """The generator an env episode reset with ``seed`` draws its layout from (one zone)."""
+    return np.random.default_rng(seed)
+
+
+def freeze(zone: Zone, seed: int) -> Zone:
+    """The zone as drawn for the episode reset with ``seed``: its obstacles, start, yaw and
+    goal fixed, no randomisation and no generator (what ``quaddqn arena generate`` writes)."""
+    episode = sample_episode(zone, layout_seed_rng(seed))
+    n_boxes, n_cylinders = len(episode.scene.boxes), len(episode.scene.cylinders)
+    return replace(
+        zone,
+        scene=episode.scene,
+        movable_boxes=np.zeros(n_boxes, dtype=bool),
+        movable_cylinders=np.zeros(n_cylinders, dtype=bool),
+        start=episode.start,
+        start_yaw_rad=episode.start_yaw_rad,
+        goals=np.zeros((0, 3)) if episode.goal is None else episode.goal[None, :],
+        randomize=Randomize(),
+        generate=None,
+    )
+
+
+def drawn(arena: Arena, seed: int | None) -> Arena:
+    """``arena`` with every zone frozen at ``seed`` (:func:`freeze`); with ``None``, only the
+    generated zones, at seed 0 (a generated zone has no nominal layout)."""
+    zones = {
+        name: freeze(zone, 0 if seed is None else seed)
+        if seed is not None or zone.generate is not None
+        else zone
+        for name, zone in arena.zones.items()
+    }
+    return replace(arena, zones=zones)
+
+
+def zone_document(arena_name: str, zone: Zone, description: str = "") -> dict:
+    """A plain arena file (as a TOML-ready dict) holding ``zone`` alone, obstacles fixed."""
+    scene = zone.scene
+    motions = {(int(m[0]), int(m[1])): m for m in scene.movers}
+
+    def motion(kind: int, index: int) -> dict:
+        m = motions.get((kind, index))
+        if m is None:
+            return {}
+        axis = [float(v) for v in m[2:5]]
+        return {
+            "motion": {
+                "axis": axis,
+                "amplitude": float(m[5]),
+                "period": float(m[6]),
+                "phase_deg": math.degrees(float(m[7])),
+            }
+        }
+
+    boxes = [
+        {
+            "center": [float(v) for v in box[:3]],
+            "size": [float(2 * v) for v in box[3:6]],
+            "yaw_deg": math.degrees(float(box[6])),
+            "fixed": True,
+            **motion(KIND_BOX, i),
+        }
+        for i, box in enumerate(scene.boxes)
+    ]
+    cylinders = [
+        {
+            "center": [float(cyl[0]), float(cyl[1])],
+            "radius": float(cyl[2]),
+            "bottom": float(cyl[3]),
+            "top": float(cyl[4]),
+            "fixed": True,
+            **motion(KIND_CYLINDER, i),
+        }
+        for i, cyl in enumerate(scene.cylinders)
+    ]
+    table: dict[str, Any] = {
+        "description": description or zone.description,
+        "start": [float(v) for v in zone.start],
+        "start_yaw_deg": math.degrees(zone.start_yaw_rad),
+    }
+    if len(zone.goals) == 1:
+        table["goal"] = [float(v) for v in zone.goals[0]]
+    elif len(zone.goals) > 1:
+        table["goals"] = [[float(v) for v in g] for g in zone.goals]
+    if zone.has_goal:
+        table["goal_radius_m"] = float(zone.goal_radius_m)
+    table["checkpoints"] = [
+        {"position": [float(v) for v in c[:3]], "radius_m": float(c[3])} for c in zone.checkpoints
+    ]
+    table["boxes"] = boxes
+    table["cylinders"] = cylinders
+    lo, hi = scene.bounds
+    return {
+        "name": arena_name,
+        "description": description or zone.description,
+        "bounds": {"min": [float(v) for v in lo], "max": [float(v) for v in hi]},
+        "zones": {zone.name: table},
+    }

@@ -87,14 +87,6 @@ _zone_option = click.option(
 )
 
 
-def _zone_of(data: dict) -> str:
-    """The zone spec a train config names (the arena's default zone when it names none)."""
-    from quaddqn import arena as arenas
-
-    zone = data["env"].get("zone")
-    return zone if zone is not None else arenas.load(data["env"]["arena"]).default_zone
-
-
 def _device(name: str) -> str:
     if name == "auto":
         import torch
@@ -184,14 +176,8 @@ def train(
     quiet,
 ) -> None:
     """Train a Double DQN agent on an arena zone (its curriculum, where it has one)."""
-    import time
+    from quaddqn import jobs
 
-    from quaddqn import arena as arenas
-    from quaddqn import curriculum as curricula
-    from quaddqn import train as training
-    from quaddqn.runconfig import TrainConfig, load_config_file
-
-    runner = trainer = None
     if resume_dir is not None:
         given = (arena, zone, init_ckpt, run_dir, num_envs)
         if config_files or any(v is not None for v in given):
@@ -199,73 +185,30 @@ def train(
                 "--resume: continues with the run's own config; give only "
                 "--episodes/--steps to extend its budget"
             )
-        if curricula.is_curriculum_dir(resume_dir):
-            if episodes is not None or steps is not None:
-                raise QuaddqnError("--resume: a curriculum run keeps its own phases' budgets")
-            runner = curricula.CurriculumRun.open(resume_dir)
-            done = runner.state["finished"]
-            click.echo(f"resuming {resume_dir}: {done} of {len(runner.phases)} phases finished")
-            if done == len(runner.phases):
-                click.echo(f"nothing left to train; best.pt in {resume_dir}")
-                return
-        else:
-            trainer = training.resume(resume_dir, episodes=episodes, steps=steps)
-            click.echo(
-                f"resuming {resume_dir} at episode {trainer.episodes}, step {trainer.global_step}"
-            )
-            click.echo(trainer.compute.describe())
+        job = jobs.resume(resume_dir, episodes=episodes, steps=steps, echo=click.echo)
+        if job.finished:
+            click.echo(f"nothing left to train; best.pt in {resume_dir}")
+            return
     else:
-        layers = []
-        chosen = None  # a [curriculum] table of the config files
-        for config_file in config_files:
-            layer = load_config_file(config_file)
-            if "curriculum" in layer:
-                chosen = curricula.parse(layer.pop("curriculum"), config_file.name)
-            layers.append((config_file.name, layer))
-        overrides: dict = {"env": {}, "dqn": {"seed": seed}, "run": {"device": _device(device)}}
-        if arena is not None:
-            overrides["env"]["arena"] = arena
-        if zone is not None:
-            overrides["env"]["zone"] = zone
-        if num_envs is not None:
-            overrides["run"]["num_envs"] = num_envs
-        pretrained = init_ckpt is not None
-        data = TrainConfig.layer(layers, overrides, pretrained=pretrained)
-        phases = None
-        if curriculum and not pretrained:
-            if chosen is None:
-                chosen = curricula.builtin(arenas.resolve(data["env"]["arena"]), _zone_of(data))
-            if chosen is not None and chosen.enabled:
-                phases = curricula.plan(chosen, layers, overrides, episodes, steps)
-        if phases is None:
-            if episodes is not None or steps is not None:
-                data["run"]["episodes"] = episodes or 0
-                data["run"]["steps"] = steps or 0
-        source = " + ".join(f.name for f in config_files) or "config"
-        config = TrainConfig.from_dict(data, source=source)
-        if run_dir is None:
-            zone_tag = (_zone_of(data) or "default").replace(",", "")
-            stamp = time.strftime("%Y%m%d-%H%M%S")
-            name = f"{Path(config.env.arena).stem}-{zone_tag}-seed{seed}-{stamp}"
-            run_dir = Path("runs") / name
-        if (run_dir / "resume.pt").exists() or curricula.is_curriculum_dir(run_dir):
-            raise QuaddqnError(
-                f"{run_dir}: --run-dir: holds a run already; continue it with --resume {run_dir}"
-            )
-        if phases is not None:
-            runner = curricula.CurriculumRun.create(run_dir, phases, seed)
-            click.echo(f"training in {run_dir}; {runner.describe()}")
-        else:
-            trainer = training.Trainer(config, run_dir, seed=seed, init_checkpoint=init_ckpt)
-            trainer.start()
-            click.echo(f"training in {run_dir}")
-            click.echo(trainer.compute.describe())
-    if runner is not None:
-        summary = runner.run(progress=not quiet, echo=click.echo)
-        where_to = runner.run_dir
-    else:
-        summary = trainer.run(progress=not quiet)
-        where_to = trainer.run_dir
+        layers, chosen = jobs.config_layers(config_files)
+        plan = jobs.plan(
+            layers,
+            chosen=chosen,
+            arena=arena,
+            zone=zone,
+            episodes=episodes,
+            steps=steps,
+            seed=seed,
+            device=_device(device),
+            num_envs=num_envs,
+            init_ckpt=init_ckpt,
+            curriculum=curriculum,
+            source=" + ".join(f.name for f in config_files) or "config",
+        )
+        job = jobs.start(plan, run_dir if run_dir is not None else plan.default_run_dir(),
+                         echo=click.echo)  # fmt: skip
+    summary = job.run(progress=not quiet, echo=click.echo)
+    where_to = job.run_dir
     rate = summary["recent_success_rate"]
     shown = "-" if rate is None else f"{100 * rate:.1f}%"
     phase = f" (phase {summary['phase']})" if "phase" in summary else ""
@@ -286,6 +229,58 @@ def train(
         line = describe_pick(load_checkpoint(best))
         if line is not None:
             click.echo(line)
+
+
+@main.command()
+@click.argument("sweep_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--address", default=None, help="A Ray cluster to run on (default: a local Ray).")
+@click.option(
+    "--max-concurrent",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Trials at once (default: as many as the CPUs hold, one CPU a trial).",
+)
+@click.option("--resume", is_flag=True, help="Continue the interrupted sweep in its folder.")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="The sweep's folder (default: the sweep file's [sweep] out, else runs/NAME).",
+)
+@click.option(
+    "--device",
+    type=click.Choice(["cpu", "cuda"]),
+    default=None,
+    help="cuda: a GPU a trial (default: the sweep file's, else cpu).",
+)
+@click.option("--summary", is_flag=True, help="Only write the summary of the trials done.")
+def sweep(sweep_file, address, max_concurrent, resume, out, device, summary) -> None:
+    """Train the grid of SWEEP_FILE (seeds, variants, zones) as Ray Tune trials, then
+    summarise it (quaddqn/sweepfile.py: the file's keys)."""
+    from quaddqn import sweep as sweeps
+    from quaddqn.sweepfile import load
+
+    loaded = load(sweep_file, device=device, out=out)
+    if not summary:
+        result = sweeps.run_sweep(loaded, address, max_concurrent, resume, echo=click.echo)
+    written = sweeps.summarise(loaded)
+    click.echo(written["markdown"].rstrip("\n"))
+    click.echo("wrote " + ", ".join(str(p) for p in written["written"]))
+    if summary:
+        return
+    again = f"quaddqn sweep {sweep_file} --resume" + (f" --out {out}" if out is not None else "")
+    if result["failed"]:
+        name, why = result["failed"][0]
+        raise QuaddqnError(
+            f"{len(result['failed'])} of {result['trials']} trials failed ({name}: {why}); "
+            f"their run folders keep their checkpoints; continue with: {again}"
+        )
+    if result["complete"] < result["trials"]:
+        click.echo(
+            f"interrupted: {result['complete']} of {result['trials']} trials finished; "
+            f"continue with: {again}"
+        )
+        sys.exit(EXIT_INTERRUPTED)
 
 
 def _policy_from(
@@ -449,18 +444,19 @@ def evaluate(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
     required=True,
-    help="FILE.gif or FILE.mp4",
+    help="FILE.gif or FILE.mp4, or FILE.html: a 3D replay page that opens offline in a browser",
 )
 def replay(source, policy, arena, zone, seed, out) -> None:
     """Draw an episode of SOURCE (a checkpoint, a run folder, or a recorded .npz) or --policy
-    to GIF/MP4."""
+    to GIF/MP4, or to a 3D replay page (.html)."""
     import tempfile
 
     from quaddqn.evaluate import run_episodes
     from quaddqn.recording import Recording
     from quaddqn.viz.playback import check_video_path, write_video
+    from quaddqn.viz.web import is_html
 
-    _writable(check_video_path(out), "--out")
+    _writable(out if is_html(out) else check_video_path(out), "--out")
     labels = None
     if source is not None and source.suffix == ".npz":
         if policy is not None:
@@ -471,6 +467,15 @@ def replay(source, policy, arena, zone, seed, out) -> None:
         with tempfile.TemporaryDirectory() as tmp:
             run_episodes(config, act, 1, seed=seed, num_envs=1, record_dir=Path(tmp))
             recording = Recording.load(Path(tmp) / "episode_0000.npz")
+    if is_html(out):
+        from quaddqn.viz.web import write_replay_page
+
+        size = write_replay_page(recording, out, labels)
+        click.echo(
+            f"wrote {out} ({len(recording)} steps, {recording.end_reason or 'no end'}, "
+            f"{size / 1e6:.1f} MB)"
+        )
+        return
     frames = write_video(recording, out, labels)
     click.echo(f"wrote {out} ({frames} frames, {recording.end_reason or 'no end'})")
 
@@ -618,10 +623,12 @@ def arena_list() -> None:
             mark = " (default)" if zone.name == loaded.default_zone else ""
             goal = "goal" if zone.has_goal else "no goal"
             n_obstacles = len(zone.scene.boxes) + len(zone.scene.cylinders)
+            layout = f"{n_obstacles} obstacles, {len(zone.scene.movers)} moving"
+            if zone.generate is not None:
+                layout = f"generated: {zone.generate.family}, a new layout every episode"
             click.echo(
                 f"  {zone.name}{mark}: {zone.description} "
-                f"[{n_obstacles} obstacles, {len(zone.scene.movers)} moving, {goal}, "
-                f"{len(zone.checkpoints)} checkpoints]"
+                f"[{layout}, {goal}, {len(zone.checkpoints)} checkpoints]"
             )
 
 
@@ -629,21 +636,64 @@ def arena_list() -> None:
 @click.argument("name")
 @click.option("--zone", "zone", default=None, help="Zone to draw (default: all zones).")
 @click.option(
+    "--seed",
+    type=int,
+    default=None,
+    help="Draw the layout of the episode reset with this seed (default: the nominal layout; "
+    "seed 0 for a generated zone).",
+)
+@click.option(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
     required=True,
-    help="PNG file to write.",
+    help="PNG file to write, or FILE.html: a 3D page that opens offline in a browser.",
 )
-def arena_show(name: str, zone: str | None, out: Path) -> None:
-    """Draw a top-down map of arena NAME (a built-in name or a path) to a PNG."""
+def arena_show(name: str, zone: str | None, seed: int | None, out: Path) -> None:
+    """Draw a top-down map of arena NAME (a built-in name or a path) to a PNG, or show it in
+    3D on a page (.html)."""
     from quaddqn import arena as arenas
     from quaddqn.viz.maps import draw_map
+    from quaddqn.viz.web import is_html, write_arena_page
 
     _writable(out, "--out")
-    loaded = arenas.load(name)
+    loaded = arenas.drawn(arenas.load(name), seed)
     zones = [loaded.zone(zone).name] if zone else list(loaded.zones)
-    draw_map(loaded, zones, out)
+    if is_html(out):
+        write_arena_page(loaded, zones, out)
+    else:
+        draw_map(loaded, zones, out)
     click.echo(f"wrote {out}")
+
+
+@arena.command(name="generate")
+@click.argument("name")
+@click.option("--zone", "zone", default=None, help="Zone to draw (default: the default zone).")
+@click.option("--seed", type=int, default=0, show_default=True, help="The episode's reset seed.")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="Arena file (.toml) to write: the drawn layout, fixed.",
+)
+def arena_generate(name: str, zone: str | None, seed: int, out: Path) -> None:
+    """Freeze the layout that zone ZONE of arena NAME draws for seed SEED as a plain arena file."""
+    import tomli_w
+
+    from quaddqn import arena as arenas
+    from quaddqn.files import write_text
+
+    if out.suffix.lower() != ".toml":
+        raise QuaddqnError(f"{out}: --out: an arena file ends in .toml")
+    _writable(out, "--out")
+    loaded = arenas.load(name)
+    frozen = arenas.freeze(loaded.zone(zone), seed)
+    note = f"zone {frozen.name} of {loaded.name}, drawn for seed {seed}"
+    document = arenas.zone_document(f"{loaded.name}-{frozen.name}-{seed}", frozen, note)
+    write_text(out, tomli_w.dumps(document))
+    n = len(frozen.scene.boxes) + len(frozen.scene.cylinders)
+    click.echo(
+        f"wrote {out} (zone {frozen.name}: {n} obstacles, {len(frozen.scene.movers)} moving)"
+    )
 
 
 @arena.command(name="export")

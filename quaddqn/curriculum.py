@@ -225,9 +225,19 @@ class CurriculumRun:
             Path(run_dir).mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise QuaddqnError(f"{run_dir}: cannot create the run folder: {exc.strerror}") from None
-        state = {"seed": seed, "finished": 0, "phases": records}
+        state = {"seed": seed, "finished": 0, "phases": records, "compute": compute.reason}
         write_state(run_dir, state)
         return cls(run_dir, state)
+
+    def _described(self, compute) -> str:
+        """A phase's compute line, with the reason its precision was chosen at the start (a
+        phase's config names it: every phase computes as the first)."""
+        from dataclasses import replace
+
+        chosen = self.state.get("compute")
+        if compute.reason == "configured" and chosen:
+            compute = replace(compute, reason=f"{chosen}, for every phase")
+        return compute.describe()
 
     @classmethod
     def open(cls, run_dir: Path) -> CurriculumRun:
@@ -247,9 +257,10 @@ class CurriculumRun:
             parts.append(f"{phase['name']} (zone {phase['config']['env']['zone']}, {budget})")
         return "curriculum: " + " -> ".join(parts)
 
-    def run(self, progress: bool = True, echo=print) -> dict:
+    def run(self, progress: bool = True, echo=print, on_validation=None) -> dict:
         """Train the phases not yet finished; returns the last phase's summary (with
-        ``interrupted`` true if a signal stopped it: ``--resume`` then continues there)."""
+        ``interrupted`` true if a signal stopped it: ``--resume`` then continues there).
+        ``on_validation`` is called with every validation's summary and its ``phase``."""
         from quaddqn import train as training
         from quaddqn.checkpoint import load_checkpoint, save_checkpoint
         from quaddqn.runconfig import TrainConfig
@@ -277,7 +288,9 @@ class CurriculumRun:
                     trainer.start()
                     how = "from " + (str(init) if init else "a random network")
                 echo(f"phase {index + 1}/{n} {phase['name']} in {folder} ({how})")
-                echo(trainer.compute.describe())
+                echo(self._described(trainer.compute))
+                if on_validation is not None:
+                    trainer.on_validation = _with_phase(on_validation, phase["name"], index)
                 summary = trainer.run(progress=progress)
                 summary["phase"] = phase["name"]
                 if summary["interrupted"]:
@@ -297,3 +310,12 @@ class CurriculumRun:
             return summary
         finally:
             lock.release()
+
+
+def _with_phase(callback, name: str, index: int):
+    """``callback`` given each summary with the phase's ``name`` and ``phase_index``."""
+
+    def call(summary: dict) -> None:
+        callback({**summary, "phase": name, "phase_index": index})
+
+    return call

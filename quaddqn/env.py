@@ -33,7 +33,10 @@ Rewards
     The paper's terms, weighted by :class:`~quaddqn.tasks.RewardWeights` and each reported in
     ``info`` as ``reward_<term>``: progress along the route, distance from the route, a penalty
     on sharp yaw (or roll) commands, collision, goal and checkpoint bonuses; avoid-only zones
-    reward every step survived.
+    reward every step survived. ``route_distance`` says how the route is measured:
+    ``straight`` (the paper's lines between waypoints), ``geodesic`` (along the shortest
+    collision-free path, :mod:`quaddqn.tasks`), or ``auto`` (the default: geodesic in
+    generated zones, straight in hand-made ones).
 
 Starting state
     Hovering at the zone's start, heading its start yaw, obstacles, start and goal randomised
@@ -68,7 +71,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from quaddqn import arena as arenas
 from quaddqn import config as configs
-from quaddqn import stepping
+from quaddqn import geodesic, stepping
 from quaddqn.errors import QuaddqnError
 from quaddqn.sim import control, dynamics, flight
 from quaddqn.sim.collision import clearance
@@ -97,6 +100,7 @@ ACTION_SETS = {
 }
 ENCODINGS = stepping.ENCODINGS
 DRONES = {"generic": "GENERIC", "crazyflie": "CRAZYFLIE"}
+ROUTE_DISTANCES = ("auto", "straight", "geodesic")
 
 
 @dataclass(frozen=True)
@@ -125,6 +129,7 @@ class NavConfig:
     curriculum_slope: float = 0.0
     off_route_m: float = 8.0
     too_far_m: float = 10.0
+    route_distance: str = "auto"  # straight | geodesic | auto (geodesic in generated zones)
     rewards: RewardWeights = field(default_factory=RewardWeights)
 
     def __post_init__(self) -> None:
@@ -144,6 +149,11 @@ class NavConfig:
             (self.curriculum_base >= 0, "curriculum_base", ">= 0 (0: off)"),
             (self.off_route_m > 0, "off_route_m", "> 0"),
             (self.too_far_m > 0, "too_far_m", "> 0"),
+            (
+                self.route_distance in ROUTE_DISTANCES,
+                "route_distance",
+                f"one of {', '.join(ROUTE_DISTANCES)}",
+            ),
             (0 <= self.depth_dropout < 1, "depth_dropout", "in [0, 1)"),
             (self.depth_noise_rel >= 0, "depth_noise_rel", ">= 0"),
         ]
@@ -245,8 +255,8 @@ class NavSimulator:
         self.actions = ACTION_SETS[config.action_set]
         self.action_values = np.radians(np.array(self.actions.values_deg))
         self.max_command = float(np.max(np.abs(self.action_values)))
-        mb = max(len(z.scene.boxes) for z in self.zones)
-        mc = max(len(z.scene.cylinders) for z in self.zones)
+        mb = max(z.capacity()[0] for z in self.zones)
+        mc = max(z.capacity()[1] for z in self.zones)
         self.batch = SceneBatch(n, mb, mc)
         self.camera = Camera(
             width=config.width,
@@ -269,7 +279,20 @@ class NavSimulator:
             1.0 / config.physics_hz,
         )
         self.weights = np.array([config.rewards.as_dict()[name] for name in TERMS])
-        self.routes = Routes(n, max(len(z.checkpoints) for z in self.zones) + 1)
+        mode = config.route_distance
+        self.geodesic_zone = [
+            mode == "geodesic" or (mode == "auto" and z.generate is not None) for z in self.zones
+        ]
+        grids = [
+            geodesic.grid_shape(z.scene.bounds, geodesic.FIELD_RESOLUTION_M)
+            for z, geo in zip(self.zones, self.geodesic_zone, strict=True)
+            if geo
+        ]
+        self.routes = Routes(
+            n,
+            max(len(z.checkpoints) for z in self.zones) + 1,
+            tuple(np.max(grids, axis=0)) if grids else (1, 1),
+        )
         self.world = np.arange(n, dtype=np.int64)
         self.state = np.zeros((n, dynamics.STATE_SIZE))
         self.ctrl = np.zeros((n, control.CTRL_STATE_SIZE))
@@ -310,7 +333,13 @@ class NavSimulator:
         self.zone_of[i] = z
         self.batch.set_world(i, episode.scene)
         self.has_movers[i] = len(episode.scene.movers) > 0
-        self.routes.set(i, episode.start, episode.checkpoints, episode.goal, episode.goal_radius_m)
+        fields = origin = None
+        if self.geodesic_zone[z] and episode.goal is not None:
+            fields, origin = self._route_fields(episode)
+        self.routes.set(
+            i, episode.start, episode.checkpoints, episode.goal, episode.goal_radius_m,
+            fields, origin,
+        )  # fmt: skip
         yaw = np.array([episode.start_yaw_rad])
         self.state[i] = dynamics.hover_state(1, episode.start[None, :], yaw, self.params)[0]
         self.ctrl[i] = control.reset_controller(1, yaw, self.noise, rng)[0]
@@ -326,6 +355,16 @@ class NavSimulator:
         one = slice(i, i + 1)
         self._render(one, fill=True)
         self._goal_vectors(one)
+
+    def _route_fields(self, episode: arenas.Episode) -> tuple[np.ndarray, np.ndarray]:
+        """Geodesic distance fields ``(k, H, W)`` to each waypoint of ``episode``'s route, on
+        the grid of the free space the drone's centre may take at its start altitude."""
+        grid = geodesic.occupancy(
+            episode.scene, float(episode.start[2]), geodesic.FIELD_RESOLUTION_M,
+            self.params.radius_m,
+        )  # fmt: skip
+        waypoints = [*episode.checkpoints[:, :3], episode.goal]
+        return np.stack([geodesic.distance_field(grid, p) for p in waypoints]), grid.origin
 
     # ------------------------------------------------------------ step
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -503,6 +542,11 @@ class NavSimulator:
         "origin",
         "start_to_go",
         "straight_m",
+        "geodesic",
+        "fields",
+        "field_shape",
+        "field_origin",
+        "best_to_go",
     )
 
     def state_dict(self) -> dict[str, Any]:
@@ -528,7 +572,8 @@ class NavSimulator:
         for key in self._ARRAYS:
             getattr(self, key)[...] = np.asarray(state["arrays"][key])
         for key in self._ROUTE_ARRAYS:
-            getattr(self.routes, key)[...] = np.asarray(state["routes"][key])
+            if key in state["routes"]:  # states saved before geodesic routes have none
+                getattr(self.routes, key)[...] = np.asarray(state["routes"][key])
         for i, scene in enumerate(state["scenes"]):
             arrays = {k: np.asarray(v, dtype=np.float64) for k, v in scene.items()}
             self.batch.set_world(i, Scene(**arrays))

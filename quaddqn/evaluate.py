@@ -99,6 +99,7 @@ def run_episodes(
                     _depth_m(env, i),
                     int(actions[i]),
                     float(reward[i]),
+                    sim.state[i, 6:10],
                 )
         done = terminated | truncated
         for i in np.flatnonzero(done):
@@ -199,9 +200,12 @@ def _new_recording(env: NavVectorEnv, i: int) -> Recording:
         control_period_s=sim.config.control_period_s,
         max_range_m=sim.config.max_range_m,
         zone=sim.zone_names[sim.zone_of[i]],
+        goal_radius_m=float(routes.radii[i, k - 1]) if k else 0.0,
+        action_set=sim.config.action_set,
+        hfov_deg=sim.config.hfov_deg,
     )
     _, _, yaw = euler_angles(sim.state[i : i + 1, 6:10])
-    rec.add(sim.state[i, 0:3], float(yaw[0]), _depth_m(env, i), -1, 0.0)
+    rec.add(sim.state[i, 0:3], float(yaw[0]), _depth_m(env, i), -1, 0.0, sim.state[i, 6:10])
     return rec
 
 

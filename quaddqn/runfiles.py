@@ -9,6 +9,7 @@ import csv
 import logging
 import os
 import signal
+import threading
 from pathlib import Path
 
 try:
@@ -158,10 +159,17 @@ class RunLock:
 
 class StopRequest:
     """SIGINT/SIGTERM set a flag the loop checks between steps, so a signal that lands inside
-    native code (a Numba or torch call) is never lost; a second SIGINT interrupts at once."""
+    native code (a Numba or torch call) is never lost; a second SIGINT interrupts at once.
+
+    Outside the main thread (a sweep's trial runs in a thread of a Ray worker) signals cannot
+    be caught; whoever runs the thread stops it, and the run continues from its last
+    checkpoint."""
 
     def __init__(self) -> None:
         self.requested = False
+        self._previous = {}
+        if threading.current_thread() is not threading.main_thread():
+            return
         self._previous = {
             sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)
         }

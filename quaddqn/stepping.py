@@ -20,6 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
+from quaddqn.geodesic import FIELD_RESOLUTION_M, sample
 from quaddqn.sim.collision import clearance, nearest_surface
 from quaddqn.sim.scene import SceneBatch
 from quaddqn.tasks import (
@@ -132,6 +133,15 @@ def _to_go(waypoints, count, next_, beyond, px, py, pz):
     return _norm3(wp[0] - px, wp[1] - py, wp[2] - pz) + beyond[k]
 
 
+@njit(cache=True, inline="always")
+def _geodesic_to_go(fields, shape, field_origin, res, count, next_, beyond, px, py):
+    if count == 0:
+        return 0.0
+    k = min(next_, max(count - 1, 0))
+    along = sample(fields[k], shape[0], shape[1], field_origin[0], field_origin[1], res, px, py)
+    return along + beyond[k]
+
+
 @njit(cache=True)
 def _off_route(waypoints, count, origin, px, py):
     if count == 0:
@@ -156,6 +166,7 @@ def _bookkeep(
     state, before, hit, bad, setpoints, max_command,
     bounds, boxes, n_boxes, cyls, n_cyls, world, radius,
     waypoints, radii, count, next_, beyond, origin, start_to_go, straight_m,
+    geodesic, fields, field_shape, field_origin, field_res, best_to_go,
     weights, off_route_limit_m, too_far_m, period_s,
     time_s, steps, limit, path_m, min_clearance_m, episode_return,
     reward, reason, reached, collided, terminated, truncated, checkpoints, floats,
@@ -168,7 +179,14 @@ def _bookkeep(
         w = world[i]
         c = count[i]
         has_goal = c > 0
-        to_go_before = _to_go(waypoints[i], c, next_[i], beyond[i], bx, by, bz)
+        geo = geodesic[i]
+        if geo:
+            to_go_before = _geodesic_to_go(
+                fields[i], field_shape[i], field_origin[i], field_res, c, next_[i], beyond[i],
+                bx, by,
+            )  # fmt: skip
+        else:
+            to_go_before = _to_go(waypoints[i], c, next_[i], beyond[i], bx, by, bz)
         time_s[i] += period_s
         steps[i] += 1
         path_m[i] += _norm3(px - bx, py - by, pz - bz)
@@ -193,8 +211,16 @@ def _bookkeep(
             next_[i] += 1
             passed += 1
         goal = goal and not col
-        to_go = _to_go(waypoints[i], c, next_[i], beyond[i], px, py, pz)
-        off = _off_route(waypoints[i], c, origin[i], px, py)
+        if geo:
+            to_go = _geodesic_to_go(
+                fields[i], field_shape[i], field_origin[i], field_res, c, next_[i], beyond[i],
+                px, py,
+            )  # fmt: skip
+            off = max(to_go - best_to_go[i], 0.0) if has_goal else 0.0
+            best_to_go[i] = min(best_to_go[i], to_go)
+        else:
+            to_go = _to_go(waypoints[i], c, next_[i], beyond[i], px, py, pz)
+            off = _off_route(waypoints[i], c, origin[i], px, py)
         # reward_terms, in TERMS order, and weigh's sum.
         s = abs(setpoints[i, 1]) / max_command
         t = floats[i, F_TERMS:]
@@ -297,6 +323,7 @@ def bookkeep(
         batch.bounds, batch.boxes, batch.n_boxes, batch.cylinders, batch.n_cylinders, world,
         float(radius_m),
         r.waypoints, r.radii, r.count, r.next, r.beyond, r.origin, r.start_to_go, r.straight_m,
+        r.geodesic, r.fields, r.field_shape, r.field_origin, FIELD_RESOLUTION_M, r.best_to_go,
         weights, float(off_route_m), float(too_far_m), float(period_s), *counters,
         out.reward, out.reason, out.reached, out.collided, out.terminated, out.truncated,
         out.checkpoints, out.floats, out.num, out.den, out.pitch, out.distance_m,
@@ -359,6 +386,7 @@ def bookkeep_reference(
     reached &= ~collided
     to_go = routes.to_go(positions, idx)
     off = routes.off_route(positions, idx)
+    routes.keep_best(to_go, idx)
     has_goal = routes.has_goal(idx)
     terms = reward_terms(to_go_before - to_go, off, sharpness, collided, reached, passed, has_goal)
     reward = sum(w * terms[name] for w, name in zip(weights, TERMS, strict=True))

@@ -12,6 +12,12 @@ reward terms follow the paper (section V.C and VII):
 - ``alive``: a reward for every step survived, used by avoid-only zones (no goal);
 - ``step``: minus one every step (a time cost).
 
+A *geodesic* route (the env's ``route_distance``) measures both along the shortest
+collision-free path instead of the straight line: to-go is the path's length to the next
+waypoint (a distance field on a grid, :mod:`quaddqn.geodesic`), and the distance from the route
+is how far the drone has fallen back along that path (its to-go less the least to-go of the
+episode so far), so a detour around a block earns progress instead of ending the episode.
+
 Each term is multiplied by its weight in :class:`RewardWeights` and reported in ``info``.
 Episode end: collision, goal reached, leaving the route by more than ``off_route_m``, or getting
 ``too_far_m`` further from the goal than at the start are *termination*; the step limit is
@@ -23,6 +29,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from quaddqn.geodesic import FIELD_RESOLUTION_M, sample_reference
 
 TERMS = ("progress", "line", "sharp_yaw", "collision", "goal", "checkpoint", "alive", "step")
 
@@ -59,9 +67,16 @@ class Routes:
     ``(N,)``, ``next`` ``(N,)`` the index of the next waypoint, ``beyond`` ``(N, R)`` the route
     length (m) from waypoint ``k`` to the last one, ``origin`` ``(N, 3)`` the start,
     ``straight_m`` ``(N,)`` the straight start--goal distance.
+
+    Routes measured along the real path (*geodesic*, ``geodesic`` ``(N,)`` True) read to-go
+    from distance fields instead: ``fields`` ``(N, R, H, W)`` (m to waypoint ``k`` from every
+    cell, :func:`quaddqn.geodesic.distance_field`), of ``field_shape`` ``(N, 2)`` cells at
+    ``field_origin`` ``(N, 2)``, :data:`~quaddqn.geodesic.FIELD_RESOLUTION_M` apart; their
+    off-route distance is how far the drone has fallen back along the path, to-go less
+    ``best_to_go`` ``(N,)``, the least to-go of the episode so far.
     """
 
-    def __init__(self, n: int, capacity: int) -> None:
+    def __init__(self, n: int, capacity: int, grid_shape: tuple[int, int] = (1, 1)) -> None:
         r = max(capacity, 1)
         self.waypoints = np.zeros((n, r, 3))
         self.radii = np.ones((n, r))
@@ -71,6 +86,11 @@ class Routes:
         self.origin = np.zeros((n, 3))
         self.start_to_go = np.zeros(n)
         self.straight_m = np.zeros(n)
+        self.geodesic = np.zeros(n, dtype=bool)
+        self.fields = np.zeros((n, r, *grid_shape))
+        self.field_shape = np.ones((n, 2), dtype=np.int64)
+        self.field_origin = np.zeros((n, 2))
+        self.best_to_go = np.zeros(n)
 
     def set(
         self,
@@ -79,8 +99,12 @@ class Routes:
         checkpoints: np.ndarray,
         goal: np.ndarray | None,
         goal_radius_m: float,
+        fields: np.ndarray | None = None,
+        field_origin: np.ndarray | None = None,
     ) -> None:
-        """Route of drone ``i``: ``checkpoints`` ``(c, 4)`` then ``goal`` (none: avoid-only)."""
+        """Route of drone ``i``: ``checkpoints`` ``(c, 4)`` then ``goal`` (none: avoid-only);
+        with ``fields`` ``(c + 1, H, W)`` (one a waypoint) at ``field_origin``, geodesic."""
+        self.geodesic[i] = fields is not None and goal is not None
         if goal is None:
             self.count[i] = 0
             self.next[i] = 0
@@ -97,11 +121,30 @@ class Routes:
         self.radii[i, :k] = radii
         self.count[i] = k
         self.next[i] = 0
-        segments = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        if fields is not None:
+            h, w = fields.shape[1:]
+            if h > self.fields.shape[2] or w > self.fields.shape[3]:
+                raise ValueError(f"fields of {h}x{w} cells exceed {self.fields.shape[2:]}")
+            self.fields[i, :k, :h, :w] = fields
+            self.field_shape[i] = (h, w)
+            self.field_origin[i] = field_origin
+            segments = np.array(
+                [self._sample(i, j + 1, points[j]) for j in range(k - 1)], dtype=np.float64
+            )
+        else:
+            segments = np.linalg.norm(np.diff(points, axis=0), axis=1)
         self.beyond[i, :k] = np.append(np.cumsum(segments[::-1])[::-1], 0.0)
         self.origin[i] = start
         self.start_to_go[i] = self.to_go(start[None, :], np.array([i]))[0]
+        self.best_to_go[i] = self.start_to_go[i]
         self.straight_m[i] = float(np.linalg.norm(goal - start))
+
+    def _sample(self, i: int, k: int, point: np.ndarray) -> float:
+        """Drone ``i``'s field of waypoint ``k`` at ``point`` (bilinear)."""
+        h, w = self.field_shape[i]
+        return sample_reference(
+            self.fields[i, k], int(h), int(w), self.field_origin[i], FIELD_RESOLUTION_M, point
+        )
 
     def has_goal(self, idx: np.ndarray) -> np.ndarray:
         """Whether drones ``idx`` have a goal."""
@@ -123,10 +166,29 @@ class Routes:
         """Route length (m) left from ``positions`` ``(n, 3)``: to the next waypoint and beyond."""
         k = self._current(idx)
         direct = _norm(self.waypoints[idx, k] - positions)
+        geodesic = self.geodesic[idx]
+        if geodesic.any():
+            direct = direct.copy()
+            for j in np.flatnonzero(geodesic).tolist():
+                direct[j] = self._sample(int(idx[j]), int(k[j]), positions[j])
         return np.where(self.has_goal(idx), direct + self.beyond[idx, k], 0.0)
 
     def off_route(self, positions: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """Horizontal distance (m) from ``positions`` to the route polyline (0 if avoid-only)."""
+        """Horizontal distance (m) from ``positions`` to the route polyline (0 if avoid-only);
+        for a geodesic route, how far (m) the drone has fallen back along its path."""
+        straight = self._off_line(positions, idx)
+        geodesic = self.geodesic[idx]
+        if not geodesic.any():
+            return straight
+        back = np.maximum(self.to_go(positions, idx) - self.best_to_go[idx], 0.0)
+        return np.where(geodesic, back, straight)
+
+    def keep_best(self, to_go: np.ndarray, idx: np.ndarray) -> None:
+        """Remember the least to-go ``to_go`` (n,) of the geodesic routes of drones ``idx``."""
+        best = self.best_to_go[idx]
+        self.best_to_go[idx] = np.where(self.geodesic[idx], np.minimum(best, to_go), best)
+
+    def _off_line(self, positions: np.ndarray, idx: np.ndarray) -> np.ndarray:
         n, r = len(idx), self.waypoints.shape[1]
         b = self.waypoints[idx, :, :2]  # (n, r, 2) segment ends
         a = np.empty_like(b)  # segment starts: the origin, then each waypoint but the last

@@ -135,6 +135,8 @@ class Trainer:
         self.last_losses = {"td_loss": float("nan"), "q_values": float("nan")}
         self.obs: dict[str, np.ndarray] | None = None
         self._lock: RunLock | None = None
+        #: Called with every validation's summary (a sweep's trial reports them to Ray Tune).
+        self.on_validation = None
 
     # ------------------------------------------------------------ setup
     def _init_from(self, path: Path) -> None:
@@ -443,6 +445,10 @@ class Trainer:
             ", best so far" if summary["best"] else "",
             elapsed,
         )
+        if self.on_validation is not None:
+            self.on_validation(
+                {**summary, "episodes": self.episodes, "global_step": self.global_step}
+            )
         return summary
 
     def confirm(self) -> None:

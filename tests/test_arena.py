@@ -267,7 +267,7 @@ def builtin_zones():
 
 
 def test_builtin_arenas_are_the_papers():
-    assert arena.builtin_names() == ["blocks", "wobbles"]
+    assert arena.builtin_names() == ["blocks", "fields", "wobbles"]
     wobbles = arena.load("wobbles")
     assert list(wobbles.zones) == ["A", "B", "C", "D"]
     assert len(wobbles.zone("A").scene.cylinders) >= 5 and len(wobbles.zone("A").scene.boxes) == 0

@@ -35,7 +35,8 @@ def test_unknown_arena_is_one_line_exit_2(tmp_path):
     )
     assert result.exit_code == 2
     assert result.output.strip().splitlines() == [
-        "quaddqn: error: nowhere: no such arena file or built-in arena (built-in: blocks, wobbles)"
+        "quaddqn: error: nowhere: no such arena file or built-in arena "
+        "(built-in: blocks, fields, wobbles)"
     ]
 
 

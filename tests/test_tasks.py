@@ -117,9 +117,15 @@ def test_end_reasons(collided, goal, off, to_go, expected):
     assert reasons[0] == expected
 
 
-def _random_routes(rng: np.random.Generator, n: int) -> Routes:
-    """Routes of 0 to 3 checkpoints (drone 0 avoid-only), waypoints a few metres apart."""
-    routes = Routes(n, 4)
+def _random_routes(rng: np.random.Generator, n: int, scene=None) -> Routes:
+    """Routes of 0 to 3 checkpoints (drone 0 avoid-only), waypoints a few metres apart; with a
+    ``scene``, every other drone's route is geodesic (distance fields around its obstacles)."""
+    from quaddqn import geodesic
+
+    grid = None
+    if scene is not None:
+        grid = geodesic.occupancy(scene, 1.0, geodesic.FIELD_RESOLUTION_M, 0.2)
+    routes = Routes(n, 4, (1, 1) if grid is None else grid.shape)
     for i in range(n):
         start = np.array([0.0, 0.0, 1.0])
         if i == 0:
@@ -128,22 +134,27 @@ def _random_routes(rng: np.random.Generator, n: int) -> Routes:
         c = int(rng.integers(0, 4))
         points = np.cumsum(rng.uniform(1.0, 3.0, (c + 1, 3)) * [1, 1, 0], axis=0) + start
         checkpoints = np.column_stack([points[:c], rng.uniform(0.5, 1.5, c)])
-        routes.set(i, start, checkpoints, points[c], float(rng.uniform(0.5, 1.5)))
+        fields = origin = None
+        if grid is not None and i % 2 == 0:
+            fields = np.stack([geodesic.distance_field(grid, p) for p in points])
+            origin = grid.origin
+        routes.set(i, start, checkpoints, points[c], float(rng.uniform(0.5, 1.5)), fields, origin)
     return routes
 
 
-def test_bookkeeping_kernel_matches_the_numpy_task_functions_bit_for_bit():
+@pytest.mark.parametrize("geodesic", [False, True], ids=["straight", "geodesic"])
+def test_bookkeeping_kernel_matches_the_numpy_task_functions_bit_for_bit(geodesic):
     from quaddqn import stepping
     from quaddqn.sim.scene import Scene, SceneBatch
 
     rng = np.random.default_rng(4)
     n, weights = 64, np.array(list(RewardWeights(step=0.3).as_dict().values()))
-    batch = SceneBatch.of(
-        [Scene(np.array([[-5.0, -5, 0], [15, 15, 4]]), np.array([[4.0, 4, 1, 0.5, 0.5, 1, 0.3]]))]
-        * n
-    )
+    scene = Scene(np.array([[-5.0, -5, 0], [15, 15, 4]]), np.array([[4.0, 4, 1, 0.5, 0.5, 1, 0.3]]))
+    batch = SceneBatch.of([scene] * n)
     world = np.arange(n, dtype=np.int64)
-    fast_routes, slow_routes = _random_routes(rng, n), _random_routes(np.random.default_rng(4), n)
+    routed = scene if geodesic else None
+    fast_routes = _random_routes(rng, n, routed)
+    slow_routes = _random_routes(np.random.default_rng(4), n, routed)
     out = stepping.StepBuffers(n)
     counters = (
         np.zeros(n),
@@ -189,3 +200,5 @@ def test_bookkeeping_kernel_matches_the_numpy_task_functions_bit_for_bit():
         seen |= set(ref["reasons"])
     assert seen == {"", "collision", "goal", "off_route", "too_far", "time_limit"}
     assert (fast_routes.next > 0).any()
+    np.testing.assert_array_equal(fast_routes.best_to_go, slow_routes.best_to_go)
+    assert fast_routes.geodesic.any() == geodesic

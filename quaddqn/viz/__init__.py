@@ -1,2 +1,2 @@
 """Pictures: arena maps (``maps``), learning curves (``plots``), replay videos (``playback``,
-``views``) and mesh export (``mesh``)."""
+``views``), mesh export (``mesh``) and the 3D replay page (``web``, its data ``webdata``)."""

@@ -18,7 +18,7 @@ def check_video_path(out: Path) -> Path:
     """``out`` if its suffix is a video format this tool writes, else a clear error."""
     out = Path(out)
     if out.suffix.lower() not in VIDEO_SUFFIXES:
-        raise QuaddqnError(f"{out}: --out: must end in .gif or .mp4")
+        raise QuaddqnError(f"{out}: --out: must end in .gif, .mp4 or .html")
     return out
 
 

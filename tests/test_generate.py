@@ -1,0 +1,186 @@
+"""Generated zones: feasible, bounded, reproducible layouts; strict keys; the CLI around them."""
+
+import numpy as np
+import pytest
+import tomli_w
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from quaddqn import arena as arenas
+from quaddqn import generate, geodesic
+from quaddqn.cli import main
+from quaddqn.errors import QuaddqnError
+from quaddqn.sim.scene import distance_to_obstacles
+
+FIELDS = arenas.load("fields")
+ZONES = list(FIELDS.zones)
+
+
+def _corners(box: np.ndarray) -> np.ndarray:
+    cx, cy, _cz, hx, hy, _hz, yaw = box
+    c, s = np.cos(yaw), np.sin(yaw)
+    local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+    return local @ np.array([[c, s], [-s, c]]) + [cx, cy]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.sampled_from(ZONES), st.integers(0, 2**32 - 1))
+def test_layouts_are_feasible_and_inside_their_zone(zone_name, seed):
+    zone = FIELDS.zone(zone_name)
+    episode = arenas.sample_episode(zone, np.random.default_rng(seed))
+    scene = episode.scene
+    lo, hi = zone.scene.bounds
+    assert len(scene.boxes) <= zone.capacity()[0]
+    assert len(scene.cylinders) <= zone.capacity()[1]
+    for box in scene.boxes:
+        corners = _corners(box)
+        assert (corners >= lo[:2] - 1e-9).all() and (corners <= hi[:2] + 1e-9).all()
+        assert lo[2] - 1e-9 <= box[2] - box[5] and box[2] + box[5] <= hi[2] + 1e-9
+    for cx, cy, r, z0, z1 in scene.cylinders:
+        assert lo[0] <= cx - r and cx + r <= hi[0] and lo[1] <= cy - r and cy + r <= hi[1]
+        assert lo[2] <= z0 < z1 <= hi[2]
+    for point in (episode.start, episode.goal):
+        assert distance_to_obstacles(scene, point) >= zone.generate.keep_clear_m - 1e-9
+    # an independent check of the route: the reference search on the clearance grid
+    grid = geodesic.occupancy(
+        scene, episode.start[2], generate.FEASIBILITY_RESOLUTION_M, zone.generate.clearance_m / 2
+    )
+    assert geodesic.reachable_reference(grid, [episode.start, episode.goal])
+
+
+@pytest.mark.parametrize("zone_name", ZONES)
+def test_the_same_seed_draws_the_same_layout(zone_name):
+    zone = FIELDS.zone(zone_name)
+    a = arenas.sample_episode(zone, np.random.default_rng(7))
+    b = arenas.sample_episode(zone, np.random.default_rng(7))
+    c = arenas.sample_episode(zone, np.random.default_rng(8))
+    for key in ("boxes", "cylinders", "movers"):
+        np.testing.assert_array_equal(getattr(a.scene, key), getattr(b.scene, key))
+    np.testing.assert_array_equal(a.start, b.start)
+    assert not all(
+        getattr(a.scene, k).shape == getattr(c.scene, k).shape
+        and np.array_equal(getattr(a.scene, k), getattr(c.scene, k))
+        for k in ("boxes", "cylinders")
+    )
+
+
+def test_every_family_ships_and_some_obstacles_move():
+    families = {FIELDS.zone(z).generate.family for z in ZONES}
+    assert families == set(generate.FAMILIES)
+    movers = [
+        len(arenas.sample_episode(FIELDS.zone("mix"), np.random.default_rng(s)).scene.movers)
+        for s in range(10)
+    ]
+    assert sum(movers) > 0
+
+
+def _arena(generate_table: dict) -> dict:
+    zone = {"start": [2.0, 5.0, 1.5], "goal": [28.0, 5.0, 1.5], "generate": generate_table}
+    return {"bounds": {"min": [0.0, 0.0, 0.0], "max": [30.0, 10.0, 5.0]}, "zones": {"G": zone}}
+
+
+@pytest.mark.parametrize(
+    "table, key, words",
+    [
+        ({"family": "forest", "count": [1, 2]}, "zones.G.generate.family", "must be one of"),
+        ({"family": "pillars"}, "zones.G.generate.count", "is required"),
+        ({"family": "pillars", "count": [5, 2]}, "zones.G.generate.count", "low <= high"),
+        ({"family": "pillars", "count": [1.5, 2]}, "zones.G.generate.count[0]", "whole number"),
+        ({"family": "pillars", "count": [1, 2], "density": [1, 2]}, "zones.G.generate.density",
+         "not both"),
+        ({"family": "slalom", "count": [1, 2], "gap_m": [0.5, 1]}, "zones.G.generate.gap_m",
+         "clearance_m"),
+        ({"family": "mix", "count": [1, 2], "moving": 1.5}, "zones.G.generate.moving", "[0, 1]"),
+        ({"family": "mix", "count": [1, 2], "height_m": 9.0}, "zones.G.generate.height_m", "<="),
+        ({"family": "mix", "count": [1, 2], "colour": "red"}, "zones.G.generate.colour",
+         "unknown key"),
+        ({"family": "pillars", "count": [400, 400], "radius_m": [0.6, 0.6], "tries": 3},
+         "zones.G.generate", "no feasible layout in 3 draws"),
+    ],
+)  # fmt: skip
+def test_bad_generator_keys_name_the_file_and_key(table, key, words):
+    with pytest.raises(QuaddqnError) as info:
+        arenas.parse(_arena(table), source="gen.toml")
+    message = str(info.value)
+    assert message.startswith(f"gen.toml: {key}:"), message
+    assert words in message
+
+
+def test_a_bad_generator_in_a_file_is_one_line_and_exit_2(tmp_path):
+    path = tmp_path / "gen.toml"
+    path.write_text(tomli_w.dumps(_arena({"family": "rooms", "count": [0, 2]})))
+    result = CliRunner().invoke(
+        main, ["arena", "show", str(path), "--out", str(tmp_path / "m.png")]
+    )
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [
+        "quaddqn: error: gen.toml: zones.G.generate.count[0]: must be >= 1, got 0"
+    ]
+
+
+def test_generate_freezes_the_layout_the_seed_draws(tmp_path):
+    out = tmp_path / "layout.toml"
+    result = CliRunner().invoke(
+        main, ["arena", "generate", "fields", "--zone", "rooms", "--seed", "11", "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    frozen = arenas.load(out).zone("rooms")
+    assert frozen.generate is None
+    drawn = arenas.sample_episode(FIELDS.zone("rooms"), np.random.default_rng(11))
+    again = arenas.sample_episode(frozen, np.random.default_rng(999))  # nothing left to draw
+    np.testing.assert_allclose(again.scene.boxes, drawn.scene.boxes, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(again.start, drawn.start)
+    np.testing.assert_array_equal(again.goal, drawn.goal)
+    shown = CliRunner().invoke(
+        main, ["arena", "show", "fields", "--zone", "rooms", "--seed", "11", "--out",
+               str(tmp_path / "m.png")],
+    )  # fmt: skip
+    assert shown.exit_code == 0, shown.output
+    assert (tmp_path / "m.png").stat().st_size > 1000
+
+
+# --------------------------------------------------------------------------- in the env
+
+
+def test_a_generated_zone_is_a_valid_env_with_reproducible_rollouts():
+    from gymnasium.utils.env_checker import check_env
+
+    from quaddqn.env import NavConfig, QuadNavEnv
+
+    config = NavConfig(arena="fields", zone="streets")
+    check_env(QuadNavEnv(config), skip_render_check=True)
+    runs = []
+    for _ in range(2):
+        env = QuadNavEnv(config)
+        obs, _ = env.reset(seed=5)
+        trace = [obs["depth"].copy()]
+        for t in range(25):
+            obs, reward, terminated, truncated, info = env.step(t % 5)
+            trace += [obs["depth"].copy(), np.array([reward])]
+            if terminated or truncated:
+                break
+        runs.append(trace)
+    assert len(runs[0]) == len(runs[1])
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    ("arena_name", "zone", "mode", "geodesic"),
+    [
+        ("fields", "mix", "auto", True),
+        ("wobbles", "D", "auto", False),
+        ("wobbles", "D", "geodesic", True),
+        ("fields", "mix", "straight", False),
+    ],
+)
+def test_route_distance_picks_geodesic_routes(arena_name, zone, mode, geodesic):
+    from quaddqn.env import NavConfig, NavSimulator
+
+    sim = NavSimulator(NavConfig(arena=arena_name, zone=zone, route_distance=mode), 1)
+    sim.reset_drone(0)
+    assert bool(sim.routes.geodesic[0]) == geodesic
+    if geodesic:  # the start's to-go is the path's length: at least the straight line's
+        straight = np.linalg.norm(sim.routes.waypoints[0, 0] - sim.state[0, :3])
+        assert sim.routes.start_to_go[0] >= straight - 0.5
