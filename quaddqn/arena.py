@@ -37,12 +37,16 @@ MAX_LAYOUT_TRIES = 100
 
 @dataclass(frozen=True)
 class Randomize:
-    """Per-episode randomisation ranges of a zone; each draw is uniform in ``[-r, r]``."""
+    """Per-episode randomisation ranges of a zone; each draw is uniform in ``[-r, r]``.
+    ``mirror``: half the episodes fly the layout mirrored across the zone's long centre line;
+    ``reverse``: half fly the route backwards (goal to start, checkpoints in reverse order)."""
 
     obstacle_xy_m: float = 0.0
     start_xy_m: tuple[float, float] = (0.0, 0.0)
     start_yaw_deg: float = 0.0
     goal_xy_m: tuple[float, float] = (0.0, 0.0)
+    mirror: bool = False
+    reverse: bool = False
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,33 @@ class Arena:
         for name in names:
             self.zone(name)
         return names
+
+
+def resolve_zones(arena_name: str | Path, spec: str | None) -> list[tuple[str, Zone]]:
+    """The ``(label, zone)`` pairs a zone spec names, across arenas: each comma-separated item
+    is a zone of ``arena_name`` (``D``; ``all``: every zone), or of another arena as
+    ``ARENA:ZONE`` or ``ARENA:all`` (a built-in name or a path), labelled ``ARENA:ZONE``. An
+    item given twice is drawn twice as often (``A,B,B``)."""
+    base = load(arena_name)
+    if spec is None or ":" not in spec:
+        return [(name, base.zone(name)) for name in base.zone_names(spec)]
+    pairs: list[tuple[str, Zone]] = []
+    loaded = {str(arena_name): base}
+    for item in (part.strip() for part in spec.split(",")):
+        if not item:
+            continue
+        if ":" not in item:
+            pairs += [(name, base.zone(name)) for name in base.zone_names(item)]
+            continue
+        other_name, zone_spec = item.rsplit(":", 1)
+        other = loaded.get(other_name) or load(other_name)
+        loaded[other_name] = other
+        own = other is base or other.source == base.source
+        for name in other.zone_names(zone_spec or None):
+            pairs.append((name if own else f"{other.name}:{name}", other.zone(name)))
+    if not pairs:
+        raise where(base.source, "zones", f"empty zone list {spec!r}")
+    return pairs
 
 
 @dataclass
@@ -371,6 +402,8 @@ def _randomize(reader: _Reader | None) -> Randomize:
         start_xy_m=pair("start_xy_m"),
         start_yaw_deg=reader.number("start_yaw_deg", 0.0, minimum=0.0),
         goal_xy_m=pair("goal_xy_m"),
+        mirror=reader.boolean("mirror", False),
+        reverse=reader.boolean("reverse", False),
     )
     reader.done()
     return result
@@ -448,6 +481,8 @@ def _zone(reader: _Reader, name: str, arena_bounds: np.ndarray, shared: tuple) -
         _check_point(item, "position", position, scene)
         checkpoints.append([*position, radius])
     randomize = _randomize(reader.sub("randomize"))
+    if randomize.reverse and len(goals) != 1:
+        raise reader.error("randomize", "reverse: needs a zone with exactly one goal")
     sub = reader.sub("generate")
     generator = None if sub is None else generate.parse(sub, bounds)
     reader.done()
@@ -536,10 +571,16 @@ def sample_episode(zone: Zone, rng: np.random.Generator) -> Episode:
     Layouts whose start, goal or checkpoints lose their clearance are redrawn (at most
     :data:`MAX_LAYOUT_TRIES` times, then the nominal layout is used). A generated zone redraws
     until its route is feasible (:func:`quaddqn.generate.feasible`), at most its generator's
-    ``tries`` times, and then fails naming the file and the zone's ``generate`` table.
+    ``tries`` times, and then fails naming the file and the zone's ``generate`` table. Last,
+    ``randomize.mirror`` and ``randomize.reverse`` mirror and reverse half the episodes.
     """
-    if zone.generate is not None:
-        return _generated_episode(zone, rng)
+    episode = (
+        _generated_episode(zone, rng) if zone.generate is not None else _fixed_episode(zone, rng)
+    )
+    return _augmented(zone, episode, rng)
+
+
+def _fixed_episode(zone: Zone, rng: np.random.Generator) -> Episode:
     for _ in range(MAX_LAYOUT_TRIES):
         scene = _shifted(zone, rng)
         start, yaw, goal = _start_and_goal(zone, rng)
@@ -562,6 +603,64 @@ def _episode(zone: Zone, scene: Scene, start, yaw: float, goal) -> Episode:
         goal_radius_m=zone.goal_radius_m,
         checkpoints=zone.checkpoints.copy(),
     )
+
+
+def _augmented(zone: Zone, episode: Episode, rng: np.random.Generator) -> Episode:
+    """``episode`` mirrored and/or reversed, each with probability 1/2 where the zone's
+    ``randomize`` asks (no draw where it does not, so other zones' episodes stay as they were)."""
+    r = zone.randomize
+    if r.mirror and rng.random() < 0.5:
+        episode = mirrored(episode, zone.scene.bounds)
+    if r.reverse and episode.goal is not None and rng.random() < 0.5:
+        episode = reversed_route(episode)
+    return episode
+
+
+def mirrored(episode: Episode, bounds: np.ndarray) -> Episode:
+    """``episode`` reflected across the centre line of ``bounds`` (2, 3) along its longer
+    horizontal side: obstacles, movers, start and yaw, goal and checkpoints."""
+    size = bounds[1, :2] - bounds[0, :2]
+    axis = 1 if size[0] >= size[1] else 0  # the coordinate that flips
+    mid2 = bounds[0, axis] + bounds[1, axis]
+    scene = episode.scene
+    boxes, cylinders, movers = scene.boxes.copy(), scene.cylinders.copy(), scene.movers.copy()
+    boxes[:, axis] = mid2 - boxes[:, axis]
+    boxes[:, 6] = -boxes[:, 6] if axis == 1 else math.pi - boxes[:, 6]
+    cylinders[:, axis] = mid2 - cylinders[:, axis]
+    movers[:, 2 + axis] = -movers[:, 2 + axis]
+
+    def flip(point: np.ndarray) -> np.ndarray:
+        point = point.copy()
+        point[..., axis] = mid2 - point[..., axis]
+        return point
+
+    yaw = -episode.start_yaw_rad if axis == 1 else math.pi - episode.start_yaw_rad
+    return replace(
+        episode,
+        scene=Scene(scene.bounds, boxes, cylinders, movers),
+        start=flip(episode.start),
+        start_yaw_rad=yaw,
+        goal=None if episode.goal is None else flip(episode.goal),
+        checkpoints=np.column_stack([flip(episode.checkpoints[:, :3]), episode.checkpoints[:, 3]])
+        if len(episode.checkpoints)
+        else episode.checkpoints,
+    )
+
+
+def reversed_route(episode: Episode) -> Episode:
+    """``episode`` flown backwards: from the goal, through the checkpoints in reverse order, to
+    the start, heading back the way the route came."""
+    start, goal = episode.goal.copy(), episode.start.copy()
+    checkpoints = episode.checkpoints[::-1].copy()
+    first = checkpoints[0, :2] if len(checkpoints) else goal[:2]
+    heading = math.atan2(first[1] - start[1], first[0] - start[0])
+    forward = math.atan2(
+        (episode.checkpoints[0, 1] if len(episode.checkpoints) else start[1]) - goal[1],
+        (episode.checkpoints[0, 0] if len(episode.checkpoints) else start[0]) - goal[0],
+    )
+    # keep the start's offset from the straight heading: its yaw less the route's direction
+    yaw = heading + (episode.start_yaw_rad - forward)
+    return replace(episode, start=start, start_yaw_rad=yaw, goal=goal, checkpoints=checkpoints)
 
 
 def _shifted(zone: Zone, rng: np.random.Generator) -> Scene:

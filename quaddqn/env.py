@@ -249,9 +249,10 @@ class NavSimulator:
         self.config = config
         self.n = n
         self.arena = arenas.load(config.arena)
-        self.zone_names = self.arena.zone_names(config.zone)
+        chosen = arenas.resolve_zones(config.arena, config.zone)
+        self.zone_names = [label for label, _ in chosen]
         self.zone_labels = np.array(self.zone_names, dtype=object)
-        self.zones = [self.arena.zone(z) for z in self.zone_names]
+        self.zones = [zone for _, zone in chosen]
         self.actions = ACTION_SETS[config.action_set]
         self.action_values = np.radians(np.array(self.actions.values_deg))
         self.max_command = float(np.max(np.abs(self.action_values)))

@@ -1,5 +1,7 @@
 """Generated zones: feasible, bounded, reproducible layouts; strict keys; the CLI around them."""
 
+import tomllib
+
 import numpy as np
 import pytest
 import tomli_w
@@ -184,3 +186,81 @@ def test_route_distance_picks_geodesic_routes(arena_name, zone, mode, geodesic):
     if geodesic:  # the start's to-go is the path's length: at least the straight line's
         straight = np.linalg.norm(sim.routes.waypoints[0, 0] - sim.state[0, :3])
         assert sim.routes.start_to_go[0] >= straight - 0.5
+
+
+# --------------------------------------------------------------------------- augmentations
+
+
+def test_a_mirrored_layout_keeps_every_distance():
+    zone = arenas.load("wobbles").zone("D")
+    episode = arenas.sample_episode(zone, np.random.default_rng(3))
+    flipped = arenas.mirrored(episode, zone.scene.bounds)
+    lo, hi = zone.scene.bounds
+    mid2 = lo[1] + hi[1]  # zone D is longer east-west: y flips
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        p = rng.uniform(lo, hi)
+        q = p.copy()
+        q[1] = mid2 - p[1]
+        assert np.isclose(
+            distance_to_obstacles(flipped.scene, q), distance_to_obstacles(episode.scene, p),
+            rtol=0, atol=1e-9,
+        )  # fmt: skip
+    assert np.isclose(flipped.start[1], mid2 - episode.start[1])
+    assert np.isclose(flipped.start_yaw_rad, -episode.start_yaw_rad)
+    np.testing.assert_allclose(flipped.checkpoints[:, 1], mid2 - episode.checkpoints[:, 1])
+    again = arenas.mirrored(flipped, zone.scene.bounds)
+    np.testing.assert_allclose(again.scene.boxes, episode.scene.boxes, rtol=0, atol=1e-12)
+
+
+def test_a_reversed_route_runs_goal_to_start_and_back_again():
+    zone = arenas.load("wobbles").zone("D")
+    episode = arenas.sample_episode(zone, np.random.default_rng(4))
+    back = arenas.reversed_route(episode)
+    np.testing.assert_array_equal(back.start, episode.goal)
+    np.testing.assert_array_equal(back.goal, episode.start)
+    np.testing.assert_array_equal(back.checkpoints, episode.checkpoints[::-1])
+    again = arenas.reversed_route(back)
+    np.testing.assert_array_equal(again.start, episode.start)
+    assert np.isclose(np.cos(again.start_yaw_rad - episode.start_yaw_rad), 1.0)
+
+
+def test_mirror_and_reverse_draw_half_the_episodes_each(tmp_path):
+    raw = tomllib.loads((arenas.builtin_dir() / "wobbles.toml").read_text())
+    raw["zones"]["A"]["randomize"].update(mirror=True, reverse=True)
+    zone = arenas.parse(raw, source="w.toml").zone("A")
+    plain = arenas.load("wobbles").zone("A")
+    flips = reverses = 0
+    for seed in range(60):
+        e = arenas.sample_episode(zone, np.random.default_rng(seed))
+        p = arenas.sample_episode(plain, np.random.default_rng(seed))
+        reverses += e.start[0] > 20.0  # zone A runs from x = 2 to x = 37
+        flips += not np.isclose(e.scene.cylinders[0, 1], p.scene.cylinders[0, 1])
+    assert 15 < flips < 45 and 15 < reverses < 45
+    raw = tomllib.loads((arenas.builtin_dir() / "blocks.toml").read_text())
+    raw["zones"]["goals"].setdefault("randomize", {})["reverse"] = True
+    with pytest.raises(QuaddqnError, match="blocks.toml: zones.goals.randomize: reverse"):
+        arenas.parse(raw, source="blocks.toml")
+
+
+# --------------------------------------------------------------------------- across arenas
+
+
+def test_a_zone_spec_takes_zones_of_other_arenas():
+    pairs = arenas.resolve_zones("fields", "pillars,mix,wobbles:D,blocks:goals,fields:rooms")
+    assert [label for label, _ in pairs] == [
+        "pillars", "mix", "wobbles:D", "blocks:goals", "rooms"
+    ]  # fmt: skip
+    assert [label for label, _ in arenas.resolve_zones("wobbles", "all")] == ["A", "B", "C", "D"]
+    with pytest.raises(QuaddqnError, match="unknown zone 'Q'"):
+        arenas.resolve_zones("fields", "mix,wobbles:Q")
+
+    from quaddqn.env import NavConfig, NavVectorEnv
+
+    env = NavVectorEnv(4, NavConfig(arena="fields", zone="streets,wobbles:D,blocks:goals"))
+    env.reset(seed=0)
+    seen = set()
+    for t in range(30):
+        _, _, _, _, info = env.step(np.full(4, t % 5))
+        seen |= set(info["zone"])
+    assert seen <= {"streets", "wobbles:D", "blocks:goals"} and len(seen) >= 2
