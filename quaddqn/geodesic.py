@@ -238,13 +238,35 @@ def _heap_pop(keys, items, size):
 
 
 @njit(cache=True)
+def _settle(keys, items, size, out, skip, corners, res, dr, dc):
+    """Dijkstra from the ``size`` cells on the heap into every cell not in ``skip``; with
+    ``corners``, a diagonal only where both cells beside it are not in ``skip`` either."""
+    h, w = out.shape
+    diag = res * math.sqrt(2.0)
+    while size > 0:
+        d, cell, size = _heap_pop(keys, items, size)
+        r, c = cell // w, cell % w
+        if d > out[r, c]:
+            continue
+        for m in range(8):
+            rr, cc = r + dr[m], c + dc[m]
+            if rr < 0 or rr >= h or cc < 0 or cc >= w or skip[rr, cc]:
+                continue
+            if corners and m >= 4 and (skip[r, cc] or skip[rr, c]):
+                continue
+            nd = d + (res if m < 4 else diag)
+            if nd < out[rr, cc]:
+                out[rr, cc] = nd
+                size = _heap_push(keys, items, size, nd, rr * w + cc)
+
+
+@njit(cache=True)
 def _dijkstra(blocked, res, src_rows, src_cols, src_values, dr, dc, out):
     h, w = blocked.shape
     n = h * w
     out[:, :] = np.inf
     keys = np.empty(8 * n + 9 + n)
     items = np.empty(8 * n + 9 + n, dtype=np.int64)
-    diag = res * math.sqrt(2.0)
     # Pass 1: free cells only; a diagonal needs both cells beside it free.
     size = 0
     for k in range(src_rows.shape[0]):
@@ -252,21 +274,7 @@ def _dijkstra(blocked, res, src_rows, src_cols, src_values, dr, dc, out):
         if src_values[k] < out[r, c]:
             out[r, c] = src_values[k]
             size = _heap_push(keys, items, size, src_values[k], r * w + c)
-    while size > 0:
-        d, cell, size = _heap_pop(keys, items, size)
-        r, c = cell // w, cell % w
-        if d > out[r, c]:
-            continue
-        for m in range(8):
-            rr, cc = r + dr[m], c + dc[m]
-            if rr < 0 or rr >= h or cc < 0 or cc >= w or blocked[rr, cc]:
-                continue
-            if m >= 4 and (blocked[r, cc] or blocked[rr, c]):
-                continue
-            nd = d + (res if m < 4 else diag)
-            if nd < out[rr, cc]:
-                out[rr, cc] = nd
-                size = _heap_push(keys, items, size, nd, rr * w + cc)
+    _settle(keys, items, size, out, blocked, True, res, dr, dc)
     # Pass 2: what pass 1 did not reach, from every reached cell, through anything.
     reached = out < np.inf
     size = 0
@@ -274,19 +282,7 @@ def _dijkstra(blocked, res, src_rows, src_cols, src_values, dr, dc, out):
         for c in range(w):
             if reached[r, c] and _borders_unreached(reached, r, c, dr, dc):
                 size = _heap_push(keys, items, size, out[r, c], r * w + c)
-    while size > 0:
-        d, cell, size = _heap_pop(keys, items, size)
-        r, c = cell // w, cell % w
-        if d > out[r, c]:
-            continue
-        for m in range(8):
-            rr, cc = r + dr[m], c + dc[m]
-            if rr < 0 or rr >= h or cc < 0 or cc >= w or reached[rr, cc]:
-                continue
-            nd = d + (res if m < 4 else diag)
-            if nd < out[rr, cc]:
-                out[rr, cc] = nd
-                size = _heap_push(keys, items, size, nd, rr * w + cc)
+    _settle(keys, items, size, out, reached, False, res, dr, dc)
 
 
 @njit(cache=True, inline="always")
