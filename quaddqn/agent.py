@@ -41,7 +41,8 @@ def load_policy(
         env_data["arena"] = arena
     if zone is not None:
         env_data["zone"] = zone
-    env_config = NavConfig.from_dict(env_data, source=f"{path.name}: config.env")
+    # The zones as their files say: a run's training augmentations are not part of its task.
+    env_config = NavConfig.from_dict(env_data, source=f"{path.name}: config.env").for_evaluation()
     dqn_config = DQNConfig.from_dict(config["dqn"], source=f"{path.name}: config.dqn")
     # The checkpoint's model is the greedy policy already (the average, if training kept one).
     # Its float32 weights fly in the precision this machine computes best (quaddqn.machine):

@@ -605,6 +605,18 @@ def _episode(zone: Zone, scene: Scene, start, yaw: float, goal) -> Episode:
     )
 
 
+def augmented(zone: Zone, mirror: bool, reverse: bool) -> Zone:
+    """``zone`` with ``randomize.mirror`` / ``randomize.reverse`` switched on where asked (a
+    training augmentation: ``[env] augment_mirror`` / ``augment_reverse``); reversing only
+    where the zone has one goal (a zone of several goals, or none, flies its own way)."""
+    r = zone.randomize
+    flip = r.mirror or mirror
+    back = r.reverse or (reverse and len(zone.goals) == 1)
+    if (flip, back) == (r.mirror, r.reverse):
+        return zone
+    return replace(zone, randomize=replace(r, mirror=flip, reverse=back))
+
+
 def _augmented(zone: Zone, episode: Episode, rng: np.random.Generator) -> Episode:
     """``episode`` mirrored and/or reversed, each with probability 1/2 where the zone's
     ``randomize`` asks (no draw where it does not, so other zones' episodes stay as they were)."""

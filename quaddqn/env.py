@@ -130,6 +130,11 @@ class NavConfig:
     off_route_m: float = 8.0
     too_far_m: float = 10.0
     route_distance: str = "auto"  # straight | geodesic | auto (geodesic in generated zones)
+    # Training augmentations, on top of each zone's randomize.mirror/reverse: half the training
+    # episodes mirrored / flown backwards. Validation, confirmation, eval and replay fly the
+    # zones as their files say (for_evaluation).
+    augment_mirror: bool = False
+    augment_reverse: bool = False
     rewards: RewardWeights = field(default_factory=RewardWeights)
 
     def __post_init__(self) -> None:
@@ -158,6 +163,10 @@ class NavConfig:
             (self.depth_noise_rel >= 0, "depth_noise_rel", ">= 0"),
         ]
         configs.check("env", self, checks)
+
+    def for_evaluation(self) -> NavConfig:
+        """This task without the training augmentations: the zones as their files say."""
+        return replace(self, augment_mirror=False, augment_reverse=False)
 
     @property
     def substeps(self) -> int:
@@ -252,7 +261,10 @@ class NavSimulator:
         chosen = arenas.resolve_zones(config.arena, config.zone)
         self.zone_names = [label for label, _ in chosen]
         self.zone_labels = np.array(self.zone_names, dtype=object)
-        self.zones = [zone for _, zone in chosen]
+        self.zones = [
+            arenas.augmented(zone, config.augment_mirror, config.augment_reverse)
+            for _, zone in chosen
+        ]
         self.actions = ACTION_SETS[config.action_set]
         self.action_values = np.radians(np.array(self.actions.values_deg))
         self.max_command = float(np.max(np.abs(self.action_values)))

@@ -127,7 +127,9 @@ class Trainer:
         def has_goal() -> bool:
             return bool(self.env.sim.routes.has_goal(np.arange(cfg.run.num_envs)).any())
 
-        self.selector = Selector(self.run_dir, cfg.env, cfg.run, self.zone_names, has_goal)
+        self.selector = Selector(
+            self.run_dir, cfg.env.for_evaluation(), cfg.run, self.zone_names, has_goal
+        )
         self.recent_success: deque[float] = deque(maxlen=cfg.run.best_window)
         self.recent_return: deque[float] = deque(maxlen=cfg.run.best_window)
         self.stats = EpisodeStats(cfg.run.num_envs, self.env.sim.actions.values_deg)

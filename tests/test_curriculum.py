@@ -61,6 +61,17 @@ def test_the_built_in_curricula():
     assert [p.zone for p in blocks.phases] == ["avoid", "goals"]
 
 
+def test_the_generality_curriculum_keeps_the_rooms_family_out():
+    from quaddqn.arena import resolve_zones
+
+    general = _wobbles("general")
+    assert [p.name for p in general.phases] == ["AB", "D", "general"]
+    assert general.phases[:2] == _wobbles("D").phases  # the protocol, then generality
+    trained = {label for p in general.phases for label, _ in resolve_zones("wobbles", p.zone)}
+    assert "fields:rooms" not in trained and {"fields:pillars", "D", "blocks:goals"} <= trained
+    assert general.phases[2].env == {"augment_mirror": True}
+
+
 def test_a_copy_of_a_built_in_arena_has_no_built_in_curriculum(tmp_path):
     shutil.copy(builtin_dir() / "wobbles.toml", tmp_path / "wobbles.toml")
     assert builtin(tmp_path / "wobbles.toml", "D") is None

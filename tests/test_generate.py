@@ -1,6 +1,7 @@
 """Generated zones: feasible, bounded, reproducible layouts; strict keys; the CLI around them."""
 
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,8 @@ from quaddqn import generate, geodesic
 from quaddqn.cli import main
 from quaddqn.errors import QuaddqnError
 from quaddqn.sim.scene import distance_to_obstacles
+
+SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints" / "wobbles-seed1.pt"
 
 FIELDS = arenas.load("fields")
 ZONES = list(FIELDS.zones)
@@ -241,6 +244,32 @@ def test_mirror_and_reverse_draw_half_the_episodes_each(tmp_path):
     raw["zones"]["goals"].setdefault("randomize", {})["reverse"] = True
     with pytest.raises(QuaddqnError, match="blocks.toml: zones.goals.randomize: reverse"):
         arenas.parse(raw, source="blocks.toml")
+
+
+def test_training_augmentations_switch_on_for_training_and_off_for_evaluation():
+    from quaddqn.env import NavConfig, NavSimulator
+
+    config = NavConfig(
+        arena="fields", zone="wobbles:D,blocks:goals,pillars",
+        augment_mirror=True, augment_reverse=True,
+    )  # fmt: skip
+    d, goals, pillars = (z.randomize for z in NavSimulator(config, 1).zones)
+    assert d.mirror and d.reverse and pillars.mirror and pillars.reverse
+    assert goals.mirror and not goals.reverse  # eight goals: no single route to reverse
+    plain = NavSimulator(config.for_evaluation(), 1).zones
+    assert not any(z.randomize.mirror or z.randomize.reverse for z in plain)
+    assert arenas.augmented(plain[0], False, False) is plain[0]
+
+
+def test_a_checkpoint_flies_its_zones_without_the_training_augmentations(tmp_path):
+    from quaddqn.agent import load_policy
+    from quaddqn.checkpoint import load_checkpoint, save_checkpoint
+
+    payload = load_checkpoint(SHIPPED)
+    payload["config"]["env"].update(augment_mirror=True, augment_reverse=True)
+    save_checkpoint(tmp_path / "augmented.pt", payload)
+    config, _ = load_policy(tmp_path / "augmented.pt", zone="D")
+    assert not config.augment_mirror and not config.augment_reverse
 
 
 # --------------------------------------------------------------------------- across arenas
