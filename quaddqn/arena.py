@@ -120,16 +120,16 @@ class Arena:
         return names
 
 
-def resolve_zones(arena_name: str | Path, spec: str | None) -> list[tuple[str, Zone]]:
+def resolve_zones(arena: Arena | str | Path, spec: str | None) -> list[tuple[str, Zone]]:
     """The ``(label, zone)`` pairs a zone spec names, across arenas: each comma-separated item
-    is a zone of ``arena_name`` (``D``; ``all``: every zone), or of another arena as
-    ``ARENA:ZONE`` or ``ARENA:all`` (a built-in name or a path), labelled ``ARENA:ZONE``. An
-    item given twice is drawn twice as often (``A,B,B``)."""
-    base = load(arena_name)
-    if spec is None or ":" not in spec:
-        return [(name, base.zone(name)) for name in base.zone_names(spec)]
+    is a zone of ``arena`` (loaded, or a name or path to load; ``D``; ``all``: every zone), or
+    of another arena as ``ARENA:ZONE`` or ``ARENA:all`` (a built-in name or a path), labelled
+    ``ARENA:ZONE``. An item given twice is drawn twice as often (``A,B,B``)."""
+    base = arena if isinstance(arena, Arena) else load(arena)
+    if spec is None:
+        return [(base.default_zone, base.zone(base.default_zone))]
     pairs: list[tuple[str, Zone]] = []
-    loaded = {str(arena_name): base}
+    loaded = {} if isinstance(arena, Arena) else {str(arena): base}
     for item in (part.strip() for part in spec.split(",")):
         if not item:
             continue
@@ -664,14 +664,14 @@ def reversed_route(episode: Episode) -> Episode:
     the start, heading back the way the route came."""
     start, goal = episode.goal.copy(), episode.start.copy()
     checkpoints = episode.checkpoints[::-1].copy()
-    first = checkpoints[0, :2] if len(checkpoints) else goal[:2]
-    heading = math.atan2(first[1] - start[1], first[0] - start[0])
-    forward = math.atan2(
-        (episode.checkpoints[0, 1] if len(episode.checkpoints) else start[1]) - goal[1],
-        (episode.checkpoints[0, 0] if len(episode.checkpoints) else start[0]) - goal[0],
-    )
-    # keep the start's offset from the straight heading: its yaw less the route's direction
-    yaw = heading + (episode.start_yaw_rad - forward)
+
+    def bearing(origin: np.ndarray, waypoints: np.ndarray, last: np.ndarray) -> float:
+        ahead = waypoints[0] if len(waypoints) else last  # the first waypoint from origin
+        return math.atan2(ahead[1] - origin[1], ahead[0] - origin[0])
+
+    # keep the start's offset from the route's direction: its yaw less that direction
+    offset = episode.start_yaw_rad - bearing(episode.start, episode.checkpoints, episode.goal)
+    yaw = bearing(start, checkpoints, goal) + offset
     return replace(episode, start=start, start_yaw_rad=yaw, goal=goal, checkpoints=checkpoints)
 
 

@@ -258,7 +258,7 @@ class NavSimulator:
         self.config = config
         self.n = n
         self.arena = arenas.load(config.arena)
-        chosen = arenas.resolve_zones(config.arena, config.zone)
+        chosen = arenas.resolve_zones(self.arena, config.zone)
         self.zone_names = [label for label, _ in chosen]
         self.zone_labels = np.array(self.zone_names, dtype=object)
         self.zones = [
