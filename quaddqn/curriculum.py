@@ -18,7 +18,7 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from quaddqn import config as configs
 from quaddqn.errors import QuaddqnError, where
@@ -35,6 +35,9 @@ class Phase:
     zone: str
     episodes: int = 0
     steps: int = 0
+    # > 1: with [run] stop_success, a phase whose run ends without a network that meets it is
+    # flown again from the same start network with a seed of its own, up to this many tries
+    tries: int = 1
     env: dict = field(default_factory=dict)
     dqn: dict = field(default_factory=dict)
     run: dict = field(default_factory=dict)
@@ -44,6 +47,8 @@ class Phase:
             raise ValueError(f"name: must be letters, digits, - or _, got {self.name!r}")
         if self.episodes < 0 or self.steps < 0 or self.episodes == self.steps == 0:
             raise ValueError("episodes or steps: give a budget > 0")
+        if self.tries < 1:
+            raise ValueError(f"tries: must be >= 1, got {self.tries}")
 
 
 @dataclass(frozen=True)
@@ -100,13 +105,21 @@ def builtin(arena_path: Path, zone: str) -> Curriculum | None:
     return parse(table[key], "curricula.toml", f"{Path(arena_path).stem}.{key}")
 
 
+class PlannedPhase(NamedTuple):
+    """A phase as :func:`plan` makes it: its name, its full config data and its tries."""
+
+    name: str
+    config: dict
+    tries: int = 1
+
+
 def plan(
     curriculum: Curriculum,
     layers: list[tuple[str, dict]],
     overrides: dict,
     episodes: int | None = None,
     steps: int | None = None,
-) -> list[tuple[str, dict]]:
+) -> list[PlannedPhase]:
     """Every phase's full config (:meth:`TrainConfig.layer`): the defaults, the curriculum's
     settings, the phase's, then the user's config ``layers`` (``(source, table)``) and the
     command line's ``overrides``, later layers winning; a phase after the first explores as a
@@ -135,7 +148,7 @@ def plan(
                     for key, given in (("episodes", episodes), ("steps", steps))
                 }
         data["run"].update(budget)
-        out.append((phase.name, data))
+        out.append(PlannedPhase(phase.name, data, phase.tries))
     return out
 
 
@@ -145,9 +158,23 @@ def _share(given: int | None, part: int, total: int) -> int:
     return max(1, round(given * part / total))
 
 
-def folder_name(index: int, name: str) -> str:
-    """The phase folder: ``1-AB``, ``2-D``, ..."""
-    return f"{index + 1}-{name}"
+def folder_name(index: int, name: str, attempt: int = 0) -> str:
+    """The phase folder: ``1-AB``, ``2-D``, ...; a phase's later tries: ``2-D-try2``, ..."""
+    return f"{index + 1}-{name}" + (f"-try{attempt + 1}" if attempt else "")
+
+
+#: A try's seed: the run's seed, then this far apart for each try after the first.
+TRY_SEED_STRIDE = 10_000
+
+
+def try_seed(seed: int, attempt: int) -> int:
+    """The seed of try ``attempt`` (0-based) of a phase: the first flies the run's own seed."""
+    return seed + TRY_SEED_STRIDE * attempt
+
+
+def picked_folder(phase: dict) -> str:
+    """The folder whose ``best.pt`` a finished phase hands on: its picked try's, else its own."""
+    return phase.get("picked", phase["folder"])
 
 
 def is_curriculum_dir(path: Path) -> bool:
@@ -161,16 +188,29 @@ def final_checkpoint(run_dir: Path, name: str = "best.pt") -> Path:
         return run_dir / name
     state = read_state(run_dir)
     for index in range(len(state["phases"]) - 1, -1, -1):
-        path = run_dir / state["phases"][index]["folder"] / name
-        if path.is_file():
-            return path
+        phase = state["phases"][index]
+        folders = [picked_folder(phase)] if "picked" in phase else _try_folders(index, phase)[::-1]
+        for folder in folders:
+            if (run_dir / folder / name).is_file():
+                return run_dir / folder / name
     return run_dir / name
 
 
+def _try_folders(index: int, phase: dict) -> list[str]:
+    """Every folder a phase may train in: its own, then its later tries'."""
+    return [phase["folder"]] + [
+        folder_name(index, phase["name"], k) for k in range(1, int(phase.get("tries", 1)))
+    ]
+
+
 def phase_dirs(run_dir: Path) -> list[Path]:
-    """The phase folders of a curriculum run folder that exist, in order."""
+    """The phase folders (and later tries') of a curriculum run folder that exist, in order."""
     state = read_state(run_dir)
-    dirs = [Path(run_dir) / phase["folder"] for phase in state["phases"]]
+    dirs = [
+        Path(run_dir) / folder
+        for index, phase in enumerate(state["phases"])
+        for folder in _try_folders(index, phase)
+    ]
     return [d for d in dirs if d.is_dir()]
 
 
@@ -206,21 +246,24 @@ class CurriculumRun:
         self.state = state
 
     @classmethod
-    def create(cls, run_dir: Path, phases: list[tuple[str, dict]], seed: int) -> CurriculumRun:
+    def create(cls, run_dir: Path, phases: list[PlannedPhase], seed: int) -> CurriculumRun:
         """A new curriculum run in ``run_dir``. Every phase's config is checked now, and the
         machine's compute choices (precision, layout) are made once, for all phases."""
         from quaddqn.runconfig import TrainConfig, resolve_compute
 
         checked = []
-        for name, data in phases:
+        for name, data, tries in phases:
             config = TrainConfig.from_dict(data, source=f"curriculum phase {name}")
-            checked.append((name, config))
+            checked.append((name, config, tries))
         _, compute = resolve_compute(checked[0][1])
         records = []
-        for index, (name, config) in enumerate(checked):
+        for index, (name, config, tries) in enumerate(checked):
             data = config.to_dict()
             data["dqn"].update(precision=compute.precision, channels_last=compute.channels_last)
-            records.append({"name": name, "folder": folder_name(index, name), "config": data})
+            record = {"name": name, "folder": folder_name(index, name), "config": data}
+            if tries > 1:
+                record["tries"] = tries
+            records.append(record)
         try:
             Path(run_dir).mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -254,55 +297,92 @@ class CurriculumRun:
             budget = (
                 f"{run['episodes']} episodes" if run.get("episodes") else f"{run['steps']} steps"
             )
+            if int(phase.get("tries", 1)) > 1:
+                budget += f" a try, up to {phase['tries']} tries"
             parts.append(f"{phase['name']} (zone {phase['config']['env']['zone']}, {budget})")
         return "curriculum: " + " -> ".join(parts)
+
+    def _run_try(self, index: int, attempt: int, progress, echo, on_validation) -> dict:
+        """Train try ``attempt`` (0-based) of phase ``index`` to its end (or a signal); a phase
+        of several tries records each finished one in ``curriculum.toml``."""
+        from quaddqn import train as training
+        from quaddqn.checkpoint import load_checkpoint
+        from quaddqn.runconfig import TrainConfig
+        from quaddqn.selection import describe_pick
+
+        phase, n = self.phases[index], len(self.phases)
+        folder_rel = folder_name(index, phase["name"], attempt)
+        folder = self.run_dir / folder_rel
+        tries = int(phase.get("tries", 1))
+        seed = try_seed(self.state["seed"], attempt)
+        if (folder / "resume.pt").is_file():
+            trainer = training.resume(folder)
+            how = f"resuming at episode {trainer.episodes}"
+        else:
+            config = TrainConfig.from_dict(
+                phase["config"], source=f"{self.run_dir / CURRICULUM_FILE}: {phase['name']}"
+            )
+            init = None
+            if index > 0:
+                init = self.run_dir / picked_folder(self.phases[index - 1]) / "best.pt"
+            trainer = training.Trainer(config, folder, seed=seed, init_checkpoint=init)
+            trainer.start()
+            how = "from " + (str(init) if init else "a random network")
+        if tries > 1:
+            how += f"; try {attempt + 1} of {tries}, seed {seed}"
+        echo(f"phase {index + 1}/{n} {phase['name']} in {folder} ({how})")
+        echo(self._described(trainer.compute))
+        if on_validation is not None:
+            trainer.on_validation = _with_phase(on_validation, phase["name"], index)
+        summary = trainer.run(progress=progress)
+        summary["phase"] = phase["name"]
+        summary["stopped"] = trainer.selector.stopped
+        if summary["interrupted"]:
+            return summary
+        best = load_checkpoint(folder / "best.pt") if (folder / "best.pt").is_file() else {}
+        line = describe_pick(best) if best else None
+        if line is not None:
+            echo(f"phase {phase['name']}: {line}")
+        if tries > 1:
+            score = best.get("score")
+            phase.setdefault("tried", []).append(
+                {
+                    "folder": folder_rel,
+                    "seed": seed,
+                    "stopped": bool(summary["stopped"]),
+                    "score": float(score) if isinstance(score, int | float) else float("-inf"),
+                }
+            )
+            write_state(self.run_dir, self.state)
+        return summary
 
     def run(self, progress: bool = True, echo=print, on_validation=None) -> dict:
         """Train the phases not yet finished; returns the last phase's summary (with
         ``interrupted`` true if a signal stopped it: ``--resume`` then continues there).
         ``on_validation`` is called with every validation's summary and its ``phase``."""
-        from quaddqn import train as training
         from quaddqn.checkpoint import load_checkpoint, save_checkpoint
-        from quaddqn.runconfig import TrainConfig
         from quaddqn.runfiles import RunLock
-        from quaddqn.selection import describe_pick
 
         lock = RunLock(self.run_dir)
         try:
             summary: dict = {}
-            seed, n = self.state["seed"], len(self.phases)
-            for index in range(self.state["finished"], n):
+            for index in range(self.state["finished"], len(self.phases)):
                 phase = self.phases[index]
-                folder = self.run_dir / phase["folder"]
-                if (folder / "resume.pt").is_file():
-                    trainer = training.resume(folder)
-                    how = f"resuming at episode {trainer.episodes}"
-                else:
-                    config = TrainConfig.from_dict(
-                        phase["config"], source=f"{self.run_dir / CURRICULUM_FILE}: {phase['name']}"
-                    )
-                    init = None
-                    if index > 0:
-                        init = self.run_dir / self.phases[index - 1]["folder"] / "best.pt"
-                    trainer = training.Trainer(config, folder, seed=seed, init_checkpoint=init)
-                    trainer.start()
-                    how = "from " + (str(init) if init else "a random network")
-                echo(f"phase {index + 1}/{n} {phase['name']} in {folder} ({how})")
-                echo(self._described(trainer.compute))
-                if on_validation is not None:
-                    trainer.on_validation = _with_phase(on_validation, phase["name"], index)
-                summary = trainer.run(progress=progress)
-                summary["phase"] = phase["name"]
-                if summary["interrupted"]:
-                    return summary
-                best = folder / "best.pt"
-                if best.is_file():
-                    line = describe_pick(load_checkpoint(best))
-                    if line is not None:
-                        echo(f"phase {phase['name']}: {line}")
+                tries = int(phase.get("tries", 1))
+                for attempt in range(len(phase.get("tried", [])), tries):
+                    if any(t["stopped"] for t in phase.get("tried", [])):
+                        break  # killed after a try that met the target was recorded
+                    summary = self._run_try(index, attempt, progress, echo, on_validation)
+                    if summary["interrupted"]:
+                        return summary
+                    if summary["stopped"]:
+                        break
+                if tries > 1:
+                    phase["picked"] = _pick_try(phase["tried"])
+                    echo(f"phase {phase['name']}: hands on the network of {phase['picked']}")
                 self.state["finished"] = index + 1
                 write_state(self.run_dir, self.state)
-            last = self.run_dir / self.phases[-1]["folder"]
+            last = self.run_dir / picked_folder(self.phases[-1])
             for name in ("best.pt", "latest.pt"):
                 if (last / name).is_file():
                     save_checkpoint(self.run_dir / name, load_checkpoint(last / name))
@@ -310,6 +390,15 @@ class CurriculumRun:
             return summary
         finally:
             lock.release()
+
+
+def _pick_try(tried: list[dict]) -> str:
+    """The folder of the try a phase hands on: the one that met ``stop_success``, else the one
+    whose ``best.pt`` scored highest (its confirmation, on the same episodes for every try)."""
+    stopped = [t for t in tried if t["stopped"]]
+    if stopped:
+        return stopped[0]["folder"]
+    return max(tried, key=lambda t: t["score"])["folder"]
 
 
 def _with_phase(callback, name: str, index: int):

@@ -24,7 +24,7 @@ class Plan:
 
     seed: int
     config: object | None = None  # a TrainConfig when there are no phases
-    phases: list[tuple[str, dict]] | None = None
+    phases: list | None = None  # curriculum.PlannedPhase each
     init_ckpt: Path | None = None
     zone: str | None = None  # the zone spec of the run (the arena's default when it names none)
     arena: str = ""
@@ -103,8 +103,8 @@ def plan(
             chosen = curricula.builtin(arenas.resolve(data["env"]["arena"]), zone_spec)
         if chosen is not None and chosen.enabled:
             phases = curricula.plan(chosen, layers, overrides, episodes, steps)
-            for name, phase in phases:  # checked now, before any folder is made
-                TrainConfig.from_dict(phase, source=f"curriculum phase {name}")
+            for phase in phases:  # checked now, before any folder is made
+                TrainConfig.from_dict(phase.config, source=f"curriculum phase {phase.name}")
     if phases is None and (episodes is not None or steps is not None):
         data["run"]["episodes"] = episodes or 0
         data["run"]["steps"] = steps or 0

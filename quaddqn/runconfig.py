@@ -32,6 +32,12 @@ class RunConfig:
     confirm_top: int = 0  # at the end, re-fly the K best-validated networks on fresh
     # episodes; best.pt: the best over both sets (0: best.pt is the best validation)
     confirm_episodes: int = 0  # episodes each candidate flies then (0: validate_episodes)
+    # > 0: a validation whose success (of the weakest zone) reaches stop_check (0: this) is
+    # flown again at once on confirm_episodes fresh episodes (validate_episodes if 0); if
+    # those reach this, the run ends there with that network as best.pt, and episodes /
+    # steps are only a cap
+    stop_success: float = 0.0
+    stop_check: float = 0.0
     best_window: int = 50
     device: str = "cpu"
     threads: int = 0  # torch and Numba threads; 0: every core this process may use (the env
@@ -62,6 +68,13 @@ class RunConfig:
                     "confirm_top",
                     "0 without validation (it confirms validated networks: validate_every > 0)",
                 ),
+                (0.0 <= self.stop_success <= 1.0, "stop_success", "in [0, 1] (0: off)"),
+                (
+                    self.stop_success == 0.0 or self.validate_every > 0,
+                    "stop_success",
+                    "0 without validation (it stops on a validated network: validate_every > 0)",
+                ),
+                (0.0 <= self.stop_check <= 1.0, "stop_check", "in [0, 1] (0: stop_success)"),
                 (self.threads >= 0, "threads", ">= 0 (0: every usable core)"),
             ],
         )

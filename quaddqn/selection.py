@@ -71,6 +71,24 @@ def fly_validation(
     return rows
 
 
+#: ``stop_checks.csv``: every validation that reached ``stop_success`` and its confirmation.
+STOP_CHECK_COLUMNS = (
+    "episode",
+    "global_step",
+    "validation_success",
+    "confirmation_success",
+    "confirmation_collisions",
+    "confirmation_episodes",
+    "stopped",
+)
+
+
+def _weakest(summary: dict) -> float:
+    """The success rate of a summary's weakest zone (of its only zone if it has one)."""
+    zones = summary.get("by_zone", {})
+    return min((z["success_rate"] for z in zones.values()), default=summary["success_rate"])
+
+
 def validation_score(summary: dict, has_goal: bool = True) -> float:
     """The number a validation's :func:`~quaddqn.evaluate.summarise` is ranked by (higher wins).
 
@@ -83,7 +101,7 @@ def validation_score(summary: dict, has_goal: bool = True) -> float:
     if not has_goal:
         return float(summary["mean_return"])
     zones = summary.get("by_zone", {})
-    weakest = min((z["success_rate"] for z in zones.values()), default=summary["success_rate"])
+    weakest = _weakest(summary)
     overall = summary["success_rate"] if zones else 0.0
     return float(
         weakest
@@ -250,6 +268,7 @@ class Selector:
         self.best_score = -np.inf
         self.validated_at = -1  # the episode count of the last validation
         self.confirmed_at = -1  # ... and of the last confirmation
+        self.stopped_at = -1  # ... and of the validation the run stopped on (stop_success)
         self.candidates = Candidates(self.run_dir / "candidates", run.confirm_top)
 
     @property
@@ -259,8 +278,9 @@ class Selector:
 
     def validate(self, greedy: Policy, payload: dict, episodes: int, global_step: int) -> dict:
         """Fly ``greedy`` over the validation episodes; ``payload`` (the policy checkpoint)
-        becomes ``best.pt`` if it scores best so far; a row goes to ``validation.csv``.
-        Returns the summary, with ``best`` (whether it was) added."""
+        becomes ``best.pt`` if it scores best so far; a row goes to ``validation.csv``; with
+        ``stop_success``, a network that reaches it is confirmed at once (:meth:`_check_stop`).
+        Returns the summary, with ``best`` (whether it was) and ``stopped`` added."""
         from quaddqn.files import append_csv_row
         from quaddqn.runfiles import csv_header
         from quaddqn.seeds import validation_seed
@@ -287,7 +307,67 @@ class Selector:
         }
         path = self.run_dir / "validation.csv"
         append_csv_row(path, csv_header(path) or self.columns, row)  # an older run: its header
-        return {**summary, "best": best}
+        target = self.run.stop_success
+        stopped = (
+            target > 0
+            and self.has_goal
+            and _weakest(summary) >= (self.run.stop_check or target)
+            and self._check_stop(greedy, payload, rows, summary, episodes, global_step)
+        )
+        return {**summary, "best": best, "stopped": stopped}
+
+    @property
+    def stopped(self) -> bool:
+        """Whether a network met ``stop_success`` twice over: the run is finished."""
+        return self.stopped_at >= 0
+
+    def _check_stop(
+        self,
+        greedy: Policy,
+        payload: dict,
+        rows: list[dict],
+        summary: dict,
+        episodes: int,
+        global_step: int,
+    ) -> bool:
+        """``stop_success``: a validation (``rows``, ``summary``) that reaches ``stop_check``
+        (else ``stop_success``) sends ``greedy``
+        (``payload``: its checkpoint) over the confirmation episodes at once; if those reach it
+        too, ``payload`` becomes ``best.pt`` and the run is :attr:`stopped`. Every check is a
+        row of ``stop_checks.csv``. Returns whether the run stops."""
+        from quaddqn.files import append_csv_row, csv_text, write_text
+        from quaddqn.seeds import confirmation_seed
+
+        n = self.run.confirm_episodes or self.run.validate_episodes
+        fresh_rows = fly_validation(self.env, self.zones, greedy, n, confirmation_seed)
+        fresh = summarise(fresh_rows)
+        stop = _weakest(fresh) >= self.run.stop_success
+        if stop:
+            self.stopped_at = episodes
+            pooled = summarise(rows + fresh_rows)
+            save_checkpoint(
+                self.run_dir / "best.pt",
+                {
+                    **payload,
+                    "score": validation_score(pooled, True),
+                    "confirmation": plain_numbers(fresh),
+                    "pooled": plain_numbers(pooled),
+                },
+            )
+        row = {
+            "episode": episodes,
+            "global_step": global_step,
+            "validation_success": _weakest(summary),
+            "confirmation_success": _weakest(fresh),
+            "confirmation_collisions": fresh["collision_rate"],
+            "confirmation_episodes": fresh["episodes"],
+            "stopped": int(stop),
+        }
+        path = self.run_dir / "stop_checks.csv"
+        if not path.is_file():
+            write_text(path, csv_text(STOP_CHECK_COLUMNS, []))
+        append_csv_row(path, STOP_CHECK_COLUMNS, row)
+        return stop
 
     def confirm(self, episodes: int) -> dict | None:
         """Re-fly the kept candidates on the confirmation episodes; ``best.pt`` becomes the one
@@ -319,6 +399,8 @@ class Selector:
 
     def pending(self, episodes: int) -> tuple[bool, bool]:
         """Whether the run's end still owes a validation and a confirmation."""
+        if self.stopped:
+            return False, False
         validate = self.run.validate_every > 0 and self.validated_at != episodes
         return validate, self.candidates.keep > 0 and self.confirmed_at != episodes
 
@@ -327,10 +409,12 @@ class Selector:
             "best_score": self.best_score,
             "validated_at": self.validated_at,
             "confirmed_at": self.confirmed_at,
+            "stopped_at": self.stopped_at,
         }
 
     def load_counters(self, counters: dict, candidates: list) -> None:
         self.best_score = float(counters["best_score"])
         self.validated_at = int(counters.get("validated_at", -1))
         self.confirmed_at = int(counters.get("confirmed_at", -1))
+        self.stopped_at = int(counters.get("stopped_at", -1))
         self.candidates.load_state_dict(candidates)

@@ -22,7 +22,9 @@ runs, :mod:`quaddqn.runfiles` writes what it logs (and locks its folder), and
   ``best.pt`` is the network of the best validation (``validation_score``: the weakest
   zone's success rate first), or with ``confirm_top = K`` the best of the K best-validated
   networks over a second set of episodes too (``candidates/``, ``confirmation.csv``), or with
-  ``validate_every = 0`` of the best rolling training success rate;
+  ``validate_every = 0`` of the best rolling training success rate; with ``stop_success``,
+  the first network whose validation and fresh confirmation episodes both reach it, which ends
+  the run (``stop_checks.csv`` lists every check);
 - ``resume.pt`` — everything else ``--resume`` needs: target network, optimizer, replay memory,
   the simulator's state, counters and random states.
 """
@@ -69,7 +71,7 @@ from quaddqn.runfiles import (
     truncate_rows,
 )
 from quaddqn.schedules import crossings, linear_epsilon
-from quaddqn.selection import Selector
+from quaddqn.selection import STOP_CHECK_COLUMNS, Selector
 
 logger = logging.getLogger(__name__)
 
@@ -181,10 +183,12 @@ class Trainer:
         )
 
     def done(self) -> bool:
-        """Whether the budget is spent."""
+        """Whether the budget is spent, or a network met ``stop_success`` (:class:`Selector`)."""
         run = self.config.run
-        return (run.episodes > 0 and self.episodes >= run.episodes) or (
-            run.steps > 0 and self.global_step >= run.steps
+        return (
+            (run.episodes > 0 and self.episodes >= run.episodes)
+            or (run.steps > 0 and self.global_step >= run.steps)
+            or self.selector.stopped
         )
 
     def step(self) -> list[dict]:
@@ -327,6 +331,8 @@ class Trainer:
         truncate_rows(self.run_dir / "metrics.csv", METRIC_COLUMNS, self.episodes - 1)
         path = self.run_dir / "validation.csv"
         truncate_rows(path, csv_header(path) or self.selector.columns, self.episodes)
+        if (self.run_dir / "stop_checks.csv").is_file():
+            truncate_rows(self.run_dir / "stop_checks.csv", STOP_CHECK_COLUMNS, self.episodes)
 
     def _load(self, payload: dict) -> None:
         self.learner.load_state_dict(payload["learner"])
@@ -440,11 +446,12 @@ class Trainer:
         elapsed = time.perf_counter() - started
         self.wall_s += elapsed  # validation is part of what a run costs
         logger.info(
-            "validation at episode %d: success %.1f%%, collisions %.1f%%%s (%.1f s)",
+            "validation at episode %d: success %.1f%%, collisions %.1f%%%s%s (%.1f s)",
             self.episodes,
             100 * summary["success_rate"],
             100 * summary["collision_rate"],
             ", best so far" if summary["best"] else "",
+            ", confirmed: the run stops here" if summary["stopped"] else "",
             elapsed,
         )
         if self.on_validation is not None:

@@ -54,7 +54,8 @@ def _wobbles(zone):
 
 def test_the_built_in_curricula():
     d = _wobbles("D")
-    assert [(p.name, p.zone, p.episodes) for p in d.phases] == [("AB", "A,B", 300), ("D", "D", 700)]
+    assert [(p.name, p.zone, p.episodes) for p in d.phases] == [("AB", "A,B", 300), ("D", "D", 300)]
+    assert [p.tries for p in d.phases] == [1, 3] and d.phases[1].run["stop_success"] == 0.98
     assert [p.zone for p in _wobbles("all").phases] == ["A,B", "D", "all"]
     assert _wobbles("A") is None and [p.zone for p in _wobbles("A,B").phases] == ["A,B"]
     blocks = builtin(builtin_dir() / "blocks.toml", "goals")
@@ -81,10 +82,11 @@ def test_the_plan_layers_defaults_curriculum_phase_user_and_flags():
     user = [("user.toml", {"dqn": {"lr": 5e-5, "learning_starts": 900}})]
     flags = {"env": {"arena": "wobbles"}, "dqn": {"seed": 4}, "run": {"num_envs": 2}}
     phases = plan(_wobbles("D"), user, flags)
-    (first_name, first), (second_name, second) = phases
+    (first_name, first, _), (second_name, second, _) = phases
     assert (first_name, second_name) == ("AB", "D")
     assert (first["env"]["zone"], second["env"]["zone"]) == ("A,B", "D")
-    assert first["run"]["episodes"] == 300 and second["run"]["episodes"] == 700
+    assert first["run"]["episodes"] == 300 and second["run"]["episodes"] == 300
+    assert [p.tries for p in phases] == [1, 3]
     for data in (first, second):
         assert data["env"]["frame_stack"] == 4 and "frame_stack" not in data["dqn"]
         assert data["dqn"]["train_freq"] == 2 and data["dqn"]["lr"] == 5e-5
@@ -95,9 +97,10 @@ def test_the_plan_layers_defaults_curriculum_phase_user_and_flags():
     plain = plan(_wobbles("D"), [], flags)
     assert plain[1][1]["dqn"]["learning_starts"] == 500
     short = plan(_wobbles("D"), [], flags, episodes=100)
-    assert [data["run"]["episodes"] for _, data in short] == [30, 70]
+    assert [data["run"]["episodes"] for _, data, _ in short] == [50, 50]
     by_steps = plan(_wobbles("D"), [], flags, steps=1000)
-    assert [(d["run"]["episodes"], d["run"]["steps"]) for _, d in by_steps] == [(0, 300), (0, 700)]
+    budgets = [(d["run"]["episodes"], d["run"]["steps"]) for _, d, _ in by_steps]
+    assert budgets == [(0, 500), (0, 500)]
 
 
 @pytest.mark.parametrize(
@@ -109,6 +112,7 @@ def test_the_plan_layers_defaults_curriculum_phase_user_and_flags():
         ({"phases": []}, "phases"),
         ({"dqn": 3, "phases": [{"name": "a", "zone": "A", "episodes": 1}]}, "dqn"),
         ({"enabled": "no"}, "enabled"),
+        ({"phases": [{"name": "a", "zone": "A", "episodes": 5, "tries": 0}]}, "phases[0]"),
     ],
 )
 def test_a_bad_curriculum_table_names_the_file_and_key(table, key):
@@ -116,21 +120,118 @@ def test_a_bad_curriculum_table_names_the_file_and_key(table, key):
         parse(table, "my.toml")
 
 
-def _tiny_curriculum(learning_starts_2=None):
+def _tiny_curriculum(learning_starts_2=None, tries=1):
     second = {} if learning_starts_2 is None else {"learning_starts": learning_starts_2}
+    # stop_success is out of reach on B at this budget: every try is flown
+    run = {"stop_success": 1.0} if tries > 1 else {}
     return Curriculum(
         dqn={"learning_starts": 64},
         phases=(
             Phase(name="first", zone="A", steps=160),
-            Phase(name="second", zone="B", steps=160, dqn=second),
+            Phase(name="second", zone="B", steps=160, dqn=second, run=run, tries=tries),
         ),
     )
 
 
-def _create(path, curriculum, seed=2):
+def _create(path, curriculum, seed=2, env=None):
     tiny = {**TINY, "dqn": {k: v for k, v in TINY["dqn"].items() if k != "learning_starts"}}
+    if env:
+        tiny["env"] = {**tiny["env"], **env}
     phases = plan(curriculum, [("tiny", tiny)], {"dqn": {"seed": seed}})
     return CurriculumRun.create(path, phases, seed=seed)
+
+
+def _same_weights(a, b):
+    a, b = load_checkpoint(a)["model"], load_checkpoint(b)["model"]
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+
+
+def test_a_phase_of_several_tries_flies_each_from_the_same_network_and_hands_on_the_best(
+    tmp_path,
+):
+    runner = _create(tmp_path / "run", _tiny_curriculum(learning_starts_2=10_000, tries=2))
+    lines = []
+    assert not runner.run(progress=False, echo=lines.append)["interrupted"]
+    run = tmp_path / "run"
+    assert [p.name for p in sorted(run.iterdir()) if p.is_dir()] == [
+        "1-first",
+        "2-second",
+        "2-second-try2",
+    ]
+    assert any("try 2 of 2, seed 10002" in line for line in lines)
+    # Both tries start from the first phase's pick (no learning at this budget) and fly
+    # episodes of their own seeds.
+    for folder in ("2-second", "2-second-try2"):
+        _same_weights(run / "1-first" / "best.pt", run / folder / "latest.pt")
+    one = (run / "2-second" / "metrics.csv").read_text()
+    two = (run / "2-second-try2" / "metrics.csv").read_text()
+    assert one.splitlines()[1] != two.splitlines()[1]
+    phase = curricula.read_state(run)["phases"][1]
+    assert [(t["folder"], t["seed"], t["stopped"]) for t in phase["tried"]] == [
+        ("2-second", 2, False),
+        ("2-second-try2", 10002, False),
+    ]
+    scores = {t["folder"]: t["score"] for t in phase["tried"]}
+    for folder, score in scores.items():
+        assert load_checkpoint(run / folder / "best.pt")["score"] == score
+    picked = max(scores, key=scores.get)
+    assert phase["picked"] == picked
+    _same_weights(run / picked / "best.pt", run / "best.pt")
+    assert curricula.final_checkpoint(run) == run / "best.pt"
+    assert [p.name for p in curricula.phase_dirs(run)] == ["1-first", "2-second", "2-second-try2"]
+
+
+def test_a_curriculum_interrupted_in_a_later_try_resumes_to_the_same_networks(
+    tmp_path, monkeypatch
+):
+    straight = _create(tmp_path / "straight", _tiny_curriculum(tries=2))
+    straight.run(progress=False, echo=lambda _: None)
+
+    split = _create(tmp_path / "split", _tiny_curriculum(tries=2))
+    real_step, calls = Trainer.step, {"n": 0}
+
+    def step(self):
+        if self.seed == 10002:
+            calls["n"] += 1
+            if calls["n"] == 30:
+                raise KeyboardInterrupt
+        return real_step(self)
+
+    monkeypatch.setattr(Trainer, "step", step)
+    summary = split.run(progress=False, echo=lambda _: None)
+    assert summary["interrupted"] and summary["phase"] == "second"
+    assert len(curricula.read_state(tmp_path / "split")["phases"][1]["tried"]) == 1
+    monkeypatch.setattr(Trainer, "step", real_step)
+    assert not CurriculumRun.open(tmp_path / "split").run(progress=False, echo=lambda _: None)[
+        "interrupted"
+    ]
+    for name in ("2-second/latest.pt", "2-second-try2/latest.pt", "best.pt"):
+        _same_weights(tmp_path / "straight" / name, tmp_path / "split" / name)
+    a = curricula.read_state(tmp_path / "straight")["phases"][1]
+    b = curricula.read_state(tmp_path / "split")["phases"][1]
+    assert a["tried"] == b["tried"] and a["picked"] == b["picked"]
+
+
+def test_a_try_that_meets_stop_success_ends_its_phase(tmp_path):
+    # A goal 3 m ahead in an empty zone: the first validation reaches the target.
+    hop = tmp_path / "hop.toml"
+    hop.write_text(
+        'name = "hop"\nbounds = { min = [0.0, 0.0, 0.0], max = [20.0, 10.0, 4.0] }\n'
+        "[zones.A]\nstart = [1.0, 5.0, 1.5]\ngoal = [4.0, 5.0, 1.5]\n"
+    )
+    curriculum = Curriculum(
+        dqn={"learning_starts": 64},
+        phases=(Phase(name="hop", zone="A", episodes=40, tries=3, run={"stop_success": 0.5}),),
+    )
+    runner = _create(tmp_path / "run", curriculum, env={"arena": str(hop)})
+    runner.run(progress=False, echo=lambda _: None)
+    run = tmp_path / "run"
+    assert [p.name for p in sorted(run.iterdir()) if p.is_dir()] == ["1-hop"]
+    phase = curricula.read_state(run)["phases"][0]
+    assert [(t["folder"], t["stopped"]) for t in phase["tried"]] == [("1-hop", True)]
+    assert phase["picked"] == "1-hop"
+    assert load_checkpoint(run / "best.pt")["episodes"] < 40
 
 
 def test_each_phase_starts_from_the_network_the_last_one_picked(tmp_path):
@@ -195,7 +296,10 @@ def test_the_plain_command_trains_the_curriculum_and_eval_takes_the_folder(tmp_p
     args = ["train", "--arena", "wobbles", "--zone", "D", "--episodes", "6", "--quiet"]
     result = runner.invoke(main, [*args, "--config", str(config), "--run-dir", str(run)])
     assert result.exit_code == 0, result.output
-    assert "curriculum: AB (zone A,B, 2 episodes) -> D (zone D, 4 episodes)" in result.output
+    assert (
+        "curriculum: AB (zone A,B, 3 episodes) -> D (zone D, 3 episodes a try, up to 3 tries)"
+        in result.output
+    )
     assert "compute: fp32" in result.output
     assert (run / "1-AB" / "metrics.csv").is_file() and (run / "best.pt").is_file()
     result = runner.invoke(main, ["eval", str(run), "--episodes", "2"])

@@ -4,6 +4,7 @@ few validated networks on a second set of episodes (an exact resume included).""
 from __future__ import annotations
 
 import csv
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -38,8 +39,6 @@ def test_validation_splits_its_episodes_evenly_over_the_zones(tmp_path):
 
     best = load_checkpoint(tmp_path / "run" / "best.pt")
     config, act = load_policy(tmp_path / "run" / "best.pt")
-    from dataclasses import replace
-
     a = run_episodes(replace(config, zone="A"), act, 3, reset_seed=validation_seed)
     b = run_episodes(replace(config, zone="B"), act, 2, reset_seed=validation_seed)
     again = summarise(a + b)
@@ -130,6 +129,8 @@ def test_a_run_stopped_before_its_confirmation_confirms_when_resumed(tmp_path):
         ({"confirm_episodes": -1}, "confirm_episodes"),
         ({"confirm_top": 2, "validate_every": 0}, "confirm_top"),
         ({"validate_episodes": 10**8}, "validate_episodes"),
+        ({"stop_success": 1.5}, "stop_success"),
+        ({"stop_success": 0.9, "validate_every": 0}, "stop_success"),
     ],
 )
 def test_bad_selection_settings_name_their_key(run, key):
@@ -156,3 +157,56 @@ def test_validation_score_ranks_the_weakest_zone_first_then_success_then_collisi
     assert validation_score(even) > validation_score(lopsided)
     # Avoid only (no goal): the longest survival.
     assert validation_score(summary(0.0, 1.0, 40.0), has_goal=False) == 40.0
+
+
+SHORT_HOP = """
+name = "hop"
+bounds = { min = [0.0, 0.0, 0.0], max = [20.0, 10.0, 4.0] }
+[zones.A]
+start = [1.0, 5.0, 1.5]
+goal = [4.0, 5.0, 1.5]
+"""
+
+
+def test_stop_success_ends_the_run_on_the_first_network_confirmed_at_it(tmp_path):
+    # A goal 3 m ahead in an empty zone: nearly any network reaches it, so the first
+    # validation reaches the target and its confirmation decides.
+    arena_file = tmp_path / "hop.toml"
+    arena_file.write_text(SHORT_HOP)
+    base = _episodes("A", 40, validate_episodes=4, confirm_episodes=6)
+    config = replace(base, env=replace(base.env, arena=str(arena_file)))
+    plain = Trainer(config, tmp_path / "plain", seed=3)
+    plain.start()
+    plain.run(progress=False)
+    first = _rows(tmp_path / "plain" / "validation.csv")[0]
+    target = 0.5
+    assert float(first["success_rate"]) >= target
+
+    run = tmp_path / "stop"
+    stopping = Trainer(with_run(config, stop_success=target), run, seed=3)
+    stopping.start()
+    summary = stopping.run(progress=False)
+    assert stopping.done() and not summary["interrupted"]
+    checks = _rows(run / "stop_checks.csv")
+    stopped = [r for r in checks if r["stopped"] == "1"]
+    assert stopped == checks[-1:]
+    episode = int(stopped[0]["episode"])
+    assert summary["episodes"] == episode == int(first["episode"]) < 40
+    # Training until the stop is that of the run without it, row for row.
+    plain_rows = _rows(tmp_path / "plain" / "metrics.csv")[:episode]
+    for a, b in zip(_rows(run / "metrics.csv"), plain_rows, strict=True):
+        assert {k: v for k, v in a.items() if k != "wall_s"} == {
+            k: v for k, v in b.items() if k != "wall_s"
+        }
+    # best.pt is the stopping network; its confirmation, flown again independently, agrees.
+    best = load_checkpoint(run / "best.pt")
+    assert best["episodes"] == episode and best["pooled"]["episodes"] == 10
+    policy_config, act = load_policy(run / "best.pt")
+    again = summarise(run_episodes(policy_config, act, 6, reset_seed=confirmation_seed))
+    assert float(stopped[0]["confirmation_success"]) == again["success_rate"] >= target
+    assert "over 10 episodes" in describe_pick(best)
+    # A stopped run is finished: resuming, even with a larger budget, trains nothing.
+    resumed = resume(run, episodes=80)
+    assert resumed.done()
+    assert resumed.run(progress=False)["episodes"] == episode
+    assert _rows(run / "stop_checks.csv") == checks
