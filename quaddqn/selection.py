@@ -162,6 +162,15 @@ class Candidates:
             self.path(entry["episode"]).unlink(missing_ok=True)
         self.entries = kept
 
+    def attach_confirmation(self, episode: int, rows: list[dict]) -> None:
+        """Save ``rows`` (the policy of ``episode`` flown on the confirmation episodes already,
+        by a stop check) with its candidate file, so that :meth:`confirm` does not fly them
+        again. Nothing to do if that policy is not kept."""
+        path = self.path(episode)
+        if self.keep < 1 or not path.is_file():
+            return
+        save_checkpoint(path, {**load_checkpoint(path), "confirmation_rows": rows})
+
     def state_dict(self) -> list[dict]:
         return [dict(e) for e in self.entries]
 
@@ -185,7 +194,8 @@ class Candidates:
                 continue
             payload = load_checkpoint(path, required=("model", "validation_rows"))
             validation_rows = list(payload.pop("validation_rows"))
-            fresh = fly(path)
+            flown = payload.pop("confirmation_rows", None)  # by a stop check
+            fresh = fly(path) if flown is None else list(flown)
             pooled = summarise(validation_rows + fresh)
             confirmation = summarise(fresh)
             results.append(
@@ -354,6 +364,8 @@ class Selector:
                     "pooled": plain_numbers(pooled),
                 },
             )
+        else:
+            self.candidates.attach_confirmation(episodes, fresh_rows)
         row = {
             "episode": episodes,
             "global_step": global_step,

@@ -210,3 +210,41 @@ def test_stop_success_ends_the_run_on_the_first_network_confirmed_at_it(tmp_path
     assert resumed.done()
     assert resumed.run(progress=False)["episodes"] == episode
     assert _rows(run / "stop_checks.csv") == checks
+
+
+def test_a_network_a_stop_check_flew_is_not_flown_again_by_the_confirmation(tmp_path, monkeypatch):
+    # Checks that never stop (stop_success 1.0; start headings drawn within 90 degrees of the
+    # goal's, so that a short run misses some): the confirmation at the end reuses their
+    # flights and picks as it does without them.
+    import quaddqn.selection as selection
+
+    arena_file = tmp_path / "hop.toml"
+    arena_file.write_text(SHORT_HOP + "randomize = { start_yaw_deg = 90.0 }\n")
+    base = _episodes("A", 12, validate_episodes=4, confirm_top=2, confirm_episodes=12)
+    config = replace(base, env=replace(base.env, arena=str(arena_file)))
+    plain = Trainer(config, tmp_path / "plain", seed=5)
+    plain.start()
+    plain.run(progress=False)
+
+    flights = []
+    fly = selection.fly_validation
+
+    def counted(env, zones, act, n, seed_of):
+        flights.append(seed_of)
+        return fly(env, zones, act, n, seed_of)
+
+    monkeypatch.setattr(selection, "fly_validation", counted)
+    run = tmp_path / "checked"
+    checked = Trainer(with_run(config, stop_success=1.0, stop_check=0.01), run, seed=5)
+    checked.start()
+    checked.run(progress=False)
+    checks = _rows(run / "stop_checks.csv")
+    assert checks and all(r["stopped"] == "0" for r in checks)
+    assert (run / "confirmation.csv").read_text() == (
+        tmp_path / "plain" / "confirmation.csv"
+    ).read_text()
+    # One confirmation flight a network: the stop checks', and the confirmation's of the kept
+    # networks no check flew.
+    kept = {int(r["episode"]) for r in _rows(run / "confirmation.csv")}
+    checked_eps = {int(r["episode"]) for r in checks}
+    assert flights.count(confirmation_seed) == len(checks) + len(kept - checked_eps)
