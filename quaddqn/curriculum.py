@@ -302,9 +302,12 @@ class CurriculumRun:
             parts.append(f"{phase['name']} (zone {phase['config']['env']['zone']}, {budget})")
         return "curriculum: " + " -> ".join(parts)
 
-    def _run_try(self, index: int, attempt: int, progress, echo, on_validation) -> dict:
-        """Train try ``attempt`` (0-based) of phase ``index`` to its end (or a signal); a phase
-        of several tries records each finished one in ``curriculum.toml``."""
+    def _train_try(
+        self, index: int, attempt: int, progress, echo, on_validation, threads: int = 0
+    ) -> tuple[dict, dict | None]:
+        """Train try ``attempt`` (0-based) of phase ``index`` to its end (or a signal): its
+        summary, and for a finished try of a phase of several its ``tried`` record (the caller
+        writes it to ``curriculum.toml``). ``threads`` > 0 fixes a new try's threads."""
         from quaddqn import train as training
         from quaddqn.checkpoint import load_checkpoint
         from quaddqn.runconfig import TrainConfig
@@ -319,8 +322,11 @@ class CurriculumRun:
             trainer = training.resume(folder)
             how = f"resuming at episode {trainer.episodes}"
         else:
+            data = phase["config"]
+            if threads > 0:
+                data = {**data, "run": {**data["run"], "threads": threads}}
             config = TrainConfig.from_dict(
-                phase["config"], source=f"{self.run_dir / CURRICULUM_FILE}: {phase['name']}"
+                data, source=f"{self.run_dir / CURRICULUM_FILE}: {phase['name']}"
             )
             init = None
             if index > 0:
@@ -338,23 +344,161 @@ class CurriculumRun:
         summary["phase"] = phase["name"]
         summary["stopped"] = trainer.selector.stopped
         if summary["interrupted"]:
-            return summary
+            return summary, None
         best = load_checkpoint(folder / "best.pt") if (folder / "best.pt").is_file() else {}
         line = describe_pick(best) if best else None
         if line is not None:
-            echo(f"phase {phase['name']}: {line}")
-        if tries > 1:
-            score = best.get("score")
-            phase.setdefault("tried", []).append(
-                {
-                    "folder": folder_rel,
-                    "seed": seed,
-                    "stopped": bool(summary["stopped"]),
-                    "score": float(score) if isinstance(score, int | float) else float("-inf"),
-                }
+            echo(f"phase {phase['name']}: {line}" + (f" (try {attempt + 1})" if tries > 1 else ""))
+        if tries == 1:
+            return summary, None
+        score = best.get("score")
+        record = {
+            "folder": folder_rel,
+            "seed": seed,
+            "stopped": bool(summary["stopped"]),
+            "score": float(score) if isinstance(score, int | float) else float("-inf"),
+        }
+        return summary, record
+
+    def _record_tries(self, phase: dict, records: list[dict]) -> None:
+        """Add finished tries to the phase's ``tried`` (in try order) and write the state."""
+        tried = phase.setdefault("tried", [])
+        tried.extend(records)
+        tried.sort(key=lambda t: _attempt_of(t["folder"]))
+        write_state(self.run_dir, self.state)
+
+    def _run_tries(self, index: int, progress, echo, on_validation) -> dict:
+        """The tries of phase ``index`` not yet finished, until one meets the target: one at a
+        time, or, where the machine has a core a try to spare (:func:`concurrent_tries`),
+        in groups trained side by side in processes of their own."""
+        phase = self.phases[index]
+        tries = int(phase.get("tries", 1))
+        if "concurrent" not in phase:
+            from quaddqn.machine import usable_cores
+
+            phase["concurrent"] = concurrent_tries(
+                tries, int(phase["config"]["run"].get("threads", 0)), usable_cores()
             )
             write_state(self.run_dir, self.state)
+        summary: dict = {}
+        for group in try_groups(tries, int(phase["concurrent"])):
+            tried = phase.get("tried", [])
+            finished = {_attempt_of(t["folder"]) for t in tried}
+            stopped = [_attempt_of(t["folder"]) for t in tried if t["stopped"]]
+            first = min(stopped, default=tries)
+            if stopped and all(a in finished for a in range(first)):
+                break  # a try met the target and none before it can: the phase is done
+            todo = [a for a in group if a not in finished and a < first]
+            if not todo:
+                continue
+            if len(group) == 1:
+                summary, record = self._train_try(index, todo[0], progress, echo, on_validation)
+                if record is not None:
+                    self._record_tries(phase, [record])
+            else:
+                summary = self._train_side_by_side(index, group, todo, echo, on_validation)
+            if summary["interrupted"]:
+                return summary
         return summary
+
+    def _train_side_by_side(
+        self, index: int, group: list[int], todo: list[int], echo, on_validation
+    ) -> dict:
+        """Train the tries ``todo`` of ``group`` at once, each in a process of its own with
+        its share of the cores. A try that meets the target cancels the later tries still
+        training (none of them could be picked before it); earlier ones train on, so that the
+        pick is the one the tries would make one after another. A signal stops every try
+        where it is (each saves its resume checkpoint)."""
+        import multiprocessing
+        from multiprocessing.connection import wait
+
+        from quaddqn.machine import usable_cores
+        from quaddqn.runfiles import StopRequest
+
+        phase = self.phases[index]
+        threads = max(1, usable_cores() // len(group))
+        context = multiprocessing.get_context("spawn")
+        workers, pipes = {}, {}
+        for attempt in todo:
+            mine, theirs = context.Pipe(duplex=False)
+            workers[attempt] = context.Process(
+                target=_train_try_process,
+                args=(str(self.run_dir), index, attempt, threads, theirs),
+            )
+            workers[attempt].start()
+            theirs.close()  # the child's end: its exit then ends our reads
+            pipes[attempt] = mine
+        stop = StopRequest()
+        summaries: dict[int, dict] = {}
+        records: list[dict] = []
+        errors: list[str] = []
+        cancelled: set[int] = set()
+
+        def cancel(attempts) -> None:
+            for attempt in attempts:
+                if attempt not in summaries and attempt not in cancelled:
+                    cancelled.add(attempt)
+                    workers[attempt].terminate()  # SIGTERM: the try saves where it is
+
+        def handle(attempt: int, message: tuple) -> None:
+            kind, *payload = message
+            if kind == "echo":
+                echo(payload[0])
+            elif kind == "validation":
+                echo(_validation_line(phase["name"], attempt, payload[0]))
+                if on_validation is not None:
+                    on_validation({**payload[0], "phase": phase["name"], "phase_index": index})
+            elif kind == "error":
+                errors.append(payload[0])
+                summaries[attempt] = {"interrupted": True, "stopped": False}
+            elif kind == "done":
+                summary, record = payload
+                summaries[attempt] = summary
+                if record is not None:
+                    records.append(record)
+                if summary["stopped"] and not summary["interrupted"]:
+                    cancel([later for later in workers if later > attempt])
+
+        try:
+            while len(summaries) < len(workers):
+                if stop.requested:
+                    cancel(list(workers))
+                for pipe in wait(list(pipes.values()), timeout=1.0):
+                    attempt = next(a for a, p in pipes.items() if p is pipe)
+                    try:
+                        handle(attempt, pipe.recv())
+                    except EOFError:  # the process has ended
+                        pipes.pop(attempt).close()
+                        workers[attempt].join()
+                        if attempt not in summaries:
+                            summaries[attempt] = {"interrupted": True, "stopped": False}
+                            if attempt not in cancelled:
+                                folder = self.run_dir / folder_name(index, phase["name"], attempt)
+                                errors.append(
+                                    f"{folder}: the try's process ended with exit code "
+                                    f"{workers[attempt].exitcode}; --resume continues it"
+                                )
+        finally:
+            stop.restore()
+            for worker in workers.values():
+                worker.join()
+            for pipe in pipes.values():
+                pipe.close()
+        # a try cancelled for an earlier try's sake is never picked: it is left unrecorded
+        superseded = set() if stop.requested else cancelled
+        self._record_tries(
+            phase, [r for r in records if _attempt_of(r["folder"]) not in superseded]
+        )
+        for attempt in sorted(superseded):
+            echo(
+                f"phase {phase['name']}: try {attempt + 1} cancelled: an earlier try met the target"
+            )
+        if errors:
+            raise QuaddqnError(errors[0])
+        kept = {a: s for a, s in summaries.items() if a not in superseded}
+        stopped = [a for a, s in kept.items() if s["stopped"] and not s["interrupted"]]
+        last = kept[min(stopped) if stopped else max(kept)]
+        return {**last, "interrupted": any(s["interrupted"] for s in kept.values())}
 
     def run(self, progress: bool = True, echo=print, on_validation=None) -> dict:
         """Train the phases not yet finished; returns the last phase's summary (with
@@ -369,17 +513,16 @@ class CurriculumRun:
             for index in range(self.state["finished"], len(self.phases)):
                 phase = self.phases[index]
                 tries = int(phase.get("tries", 1))
-                for attempt in range(len(phase.get("tried", [])), tries):
-                    if any(t["stopped"] for t in phase.get("tried", [])):
-                        break  # killed after a try that met the target was recorded
-                    summary = self._run_try(index, attempt, progress, echo, on_validation)
+                if tries > 1:
+                    summary = self._run_tries(index, progress, echo, on_validation)
                     if summary["interrupted"]:
                         return summary
-                    if summary["stopped"]:
-                        break
-                if tries > 1:
                     phase["picked"] = _pick_try(phase["tried"])
                     echo(f"phase {phase['name']}: hands on the network of {phase['picked']}")
+                else:
+                    summary, _ = self._train_try(index, 0, progress, echo, on_validation)
+                    if summary["interrupted"]:
+                        return summary
                 self.state["finished"] = index + 1
                 write_state(self.run_dir, self.state)
             last = self.run_dir / picked_folder(self.phases[-1])
@@ -390,6 +533,74 @@ class CurriculumRun:
             return summary
         finally:
             lock.release()
+
+
+def concurrent_tries(tries: int, threads: int, cores: int) -> int:
+    """How many tries of a phase train side by side: one a core where the run's threads are
+    left to the machine (``threads`` 0) and it has a core a try to spare; else one at a time
+    (a fixed thread count, a sweep's trial on its one CPU, a one-core machine). The update,
+    near the core's peak, gains 1.7x from a second thread; two tries on a core each train
+    1.9x as fast as one, so on 2 cores two tries take about the time of 1.5 one after another."""
+    if tries <= 1 or threads > 0 or cores < 2:
+        return 1
+    return min(tries, cores)
+
+
+def try_groups(tries: int, concurrent: int) -> list[list[int]]:
+    """The tries (0-based) in the groups that train side by side: ``[[0, 1], [2]]`` for 3
+    tries 2 at a time. Fixed when the phase starts, so that a resumed phase trains every try
+    on the threads it would have had uninterrupted."""
+    concurrent = max(1, concurrent)
+    return [list(range(i, min(i + concurrent, tries))) for i in range(0, tries, concurrent)]
+
+
+def _validation_line(phase: str, attempt: int, summary: dict) -> str:
+    """One line for a validation of a try trained side by side."""
+    line = (
+        f"phase {phase} try {attempt + 1}: validation at episode {summary.get('episodes')}: "
+        f"success {100 * summary.get('success_rate', 0.0):.1f}%, "
+        f"collisions {100 * summary.get('collision_rate', 0.0):.1f}%"
+    )
+    return line + (", confirmed: the try stops here" if summary.get("stopped") else "")
+
+
+def _attempt_of(folder: str) -> int:
+    """The 0-based try of a phase folder name (``2-D`` -> 0, ``2-D-try3`` -> 2)."""
+    head, sep, tail = folder.rpartition("-try")
+    return int(tail) - 1 if sep and tail.isdigit() else 0
+
+
+def _train_try_process(run_dir: str, index: int, attempt: int, threads: int, pipe) -> None:
+    """A try in a process of its own (:meth:`CurriculumRun._train_side_by_side`): its lines,
+    validations and summary go back on ``pipe``. A signal before training starts is kept (the
+    try then stops as it begins); after it ends, one cannot cut a message short."""
+    import signal
+
+    from quaddqn.runfiles import StopRequest
+
+    def early(signum, frame) -> None:
+        StopRequest.early = True  # the training loop, once it starts, stops at once
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, early)
+    try:
+        runner = CurriculumRun.open(Path(run_dir))
+
+        def echo(line: str) -> None:
+            pipe.send(("echo", line))
+
+        def report(summary: dict) -> None:
+            plain = {k: v for k, v in summary.items() if isinstance(v, int | float | str | bool)}
+            pipe.send(("validation", plain))
+
+        summary, record = runner._train_try(index, attempt, False, echo, report, threads)
+        pipe.send(("done", summary, record))
+    except QuaddqnError as exc:
+        pipe.send(("error", str(exc)))
+    except BaseException as exc:  # noqa: BLE001 - the parent reports it in one line
+        pipe.send(("error", f"{run_dir}: try {attempt + 1}: {type(exc).__name__}: {exc}"))
+    finally:
+        pipe.close()
 
 
 def _pick_try(tried: list[dict]) -> str:

@@ -165,8 +165,12 @@ class StopRequest:
     be caught; whoever runs the thread stops it, and the run continues from its last
     checkpoint."""
 
+    #: set by a process's own handlers before a loop starts (a try trained side by side): a
+    #: signal that came before the loop's handlers stops the loop as it starts
+    early = False
+
     def __init__(self) -> None:
-        self.requested = False
+        self.requested = StopRequest.early
         self._previous = {}
         if threading.current_thread() is not threading.main_thread():
             return

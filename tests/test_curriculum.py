@@ -133,8 +133,8 @@ def _tiny_curriculum(learning_starts_2=None, tries=1):
     )
 
 
-def _create(path, curriculum, seed=2, env=None):
-    tiny = {**TINY, "dqn": {k: v for k, v in TINY["dqn"].items() if k != "learning_starts"}}
+def _create(path, curriculum, seed=2, env=None, tiny=TINY):
+    tiny = {**tiny, "dqn": {k: v for k, v in tiny["dqn"].items() if k != "learning_starts"}}
     if env:
         tiny["env"] = {**tiny["env"], **env}
     phases = plan(curriculum, [("tiny", tiny)], {"dqn": {"seed": seed}})
@@ -213,8 +213,8 @@ def test_a_curriculum_interrupted_in_a_later_try_resumes_to_the_same_networks(
     assert a["tried"] == b["tried"] and a["picked"] == b["picked"]
 
 
-def test_a_try_that_meets_stop_success_ends_its_phase(tmp_path):
-    # A goal 3 m ahead in an empty zone: the first validation reaches the target.
+def _hop(tmp_path, tiny=TINY):
+    """A goal 3 m ahead in an empty zone, in tries: the first validation reaches the target."""
     hop = tmp_path / "hop.toml"
     hop.write_text(
         'name = "hop"\nbounds = { min = [0.0, 0.0, 0.0], max = [20.0, 10.0, 4.0] }\n'
@@ -224,7 +224,11 @@ def test_a_try_that_meets_stop_success_ends_its_phase(tmp_path):
         dqn={"learning_starts": 64},
         phases=(Phase(name="hop", zone="A", episodes=40, tries=3, run={"stop_success": 0.5}),),
     )
-    runner = _create(tmp_path / "run", curriculum, env={"arena": str(hop)})
+    return _create(tmp_path / "run", curriculum, env={"arena": str(hop)}, tiny=tiny)
+
+
+def test_a_try_that_meets_stop_success_ends_its_phase(tmp_path):
+    runner = _hop(tmp_path)
     runner.run(progress=False, echo=lambda _: None)
     run = tmp_path / "run"
     assert [p.name for p in sorted(run.iterdir()) if p.is_dir()] == ["1-hop"]
@@ -325,3 +329,89 @@ def test_the_plain_command_trains_the_curriculum_and_eval_takes_the_folder(tmp_p
         [*args, "--config", str(config), "--config", str(off), "--run-dir", str(tmp_path / "o")],
     )
     assert result.exit_code == 0 and (tmp_path / "o" / "metrics.csv").is_file()
+
+
+def test_tries_are_grouped_one_a_core_only_where_threads_are_left_to_the_machine():
+    assert curricula.concurrent_tries(3, threads=0, cores=2) == 2
+    assert curricula.concurrent_tries(3, threads=0, cores=16) == 3
+    assert curricula.concurrent_tries(3, threads=1, cores=2) == 1  # a fixed thread count
+    assert curricula.concurrent_tries(3, threads=0, cores=1) == 1
+    assert curricula.concurrent_tries(1, threads=0, cores=8) == 1
+    assert curricula.try_groups(3, 2) == [[0, 1], [2]]
+    assert curricula.try_groups(3, 1) == [[0], [1], [2]]
+    assert curricula.try_groups(2, 3) == [[0, 1]]
+
+
+def _side_by_side(monkeypatch, cores=2):
+    """Threads left to the machine, which has ``cores`` cores: tries train side by side."""
+    import quaddqn.machine
+
+    monkeypatch.setattr(quaddqn.machine, "usable_cores", lambda: cores)
+    return {**TINY, "run": {**TINY["run"], "threads": 0}}
+
+
+def test_tries_side_by_side_train_as_they_do_one_after_another(tmp_path, monkeypatch):
+    # One after another on one thread each, and side by side on 2 cores, a core a try.
+    straight = _create(tmp_path / "straight", _tiny_curriculum(tries=2))
+    straight.run(progress=False, echo=lambda _: None)
+    side = _create(tmp_path / "side", _tiny_curriculum(tries=2), tiny=_side_by_side(monkeypatch))
+    lines = []
+    assert not side.run(progress=False, echo=lines.append)["interrupted"]
+    assert any("phase second try 2: validation at episode" in line for line in lines)
+    for name in ("2-second", "2-second-try2"):
+        one, two = tmp_path / "straight" / name, tmp_path / "side" / name
+        assert (one / "validation.csv").read_text() == (two / "validation.csv").read_text()
+        _same_weights(one / "latest.pt", two / "latest.pt")
+        assert TrainConfig.from_dict(load_checkpoint(two / "latest.pt")["config"]).run.threads == 1
+    a = curricula.read_state(tmp_path / "straight")["phases"][1]
+    b = curricula.read_state(tmp_path / "side")["phases"][1]
+    assert a["tried"] == b["tried"] and a["picked"] == b["picked"]
+    assert (a.get("concurrent"), b["concurrent"]) == (1, 2)
+    _same_weights(tmp_path / "straight" / "best.pt", tmp_path / "side" / "best.pt")
+
+
+def test_a_try_side_by_side_that_meets_stop_success_is_picked_before_later_ones(
+    tmp_path, monkeypatch
+):
+    runner = _hop(tmp_path, tiny=_side_by_side(monkeypatch))
+    runner.run(progress=False, echo=lambda _: None)
+    run = tmp_path / "run"
+    phase = curricula.read_state(run)["phases"][0]
+    # tries 1 and 2 side by side; try 1 stops, so try 2 (finished or cancelled) is not picked
+    # and try 3 never starts
+    assert phase["tried"][0]["folder"] == "1-hop" and phase["tried"][0]["stopped"]
+    assert phase["picked"] == "1-hop" and not (run / "1-hop-try3").exists()
+    assert load_checkpoint(run / "best.pt")["episodes"] < 40
+
+
+def test_tries_side_by_side_stopped_by_a_signal_resume_to_the_same_networks(tmp_path, monkeypatch):
+    import os
+    import signal
+    import threading
+    import time
+
+    straight = _create(tmp_path / "straight", _tiny_curriculum(tries=2))
+    straight.run(progress=False, echo=lambda _: None)
+    split = _create(tmp_path / "split", _tiny_curriculum(tries=2), tiny=_side_by_side(monkeypatch))
+    tries = [tmp_path / "split" / name for name in ("2-second", "2-second-try2")]
+
+    def stop_once_both_train() -> None:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            if all((folder / "metrics.csv").is_file() for folder in tries):
+                break
+            time.sleep(0.02)
+        os.kill(os.getpid(), signal.SIGTERM)  # as `kill PID` of the command would
+
+    threading.Thread(target=stop_once_both_train, daemon=True).start()
+    assert split.run(progress=False, echo=lambda _: None)["interrupted"]
+    assert not CurriculumRun.open(tmp_path / "split").run(progress=False, echo=lambda _: None)[
+        "interrupted"
+    ]
+    for name in ("2-second", "2-second-try2"):
+        one, two = tmp_path / "straight" / name, tmp_path / "split" / name
+        assert (one / "validation.csv").read_text() == (two / "validation.csv").read_text()
+        _same_weights(one / "latest.pt", two / "latest.pt")
+    a = curricula.read_state(tmp_path / "straight")["phases"][1]
+    b = curricula.read_state(tmp_path / "split")["phases"][1]
+    assert a["tried"] == b["tried"] and a["picked"] == b["picked"]
