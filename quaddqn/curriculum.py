@@ -440,6 +440,10 @@ class CurriculumRun:
                     cancelled.add(attempt)
                     workers[attempt].terminate()  # SIGTERM: the try saves where it is
 
+        # the summary of a try whose process ended without one (an error, a kill)
+        ended = {"episodes": 0, "global_step": 0, "wall_s": 0.0, "recent_success_rate": None}
+        ended.update(interrupted=True, stopped=False, phase=phase["name"])
+
         def handle(attempt: int, message: tuple) -> None:
             kind, *payload = message
             if kind == "echo":
@@ -450,7 +454,7 @@ class CurriculumRun:
                     on_validation({**payload[0], "phase": phase["name"], "phase_index": index})
             elif kind == "error":
                 errors.append(payload[0])
-                summaries[attempt] = {"interrupted": True, "stopped": False}
+                summaries[attempt] = ended
             elif kind == "done":
                 summary, record = payload
                 summaries[attempt] = summary
@@ -471,7 +475,7 @@ class CurriculumRun:
                         pipes.pop(attempt).close()
                         workers[attempt].join()
                         if attempt not in summaries:
-                            summaries[attempt] = {"interrupted": True, "stopped": False}
+                            summaries[attempt] = ended
                             if attempt not in cancelled:
                                 folder = self.run_dir / folder_name(index, phase["name"], attempt)
                                 errors.append(
