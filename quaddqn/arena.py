@@ -39,7 +39,10 @@ MAX_LAYOUT_TRIES = 100
 class Randomize:
     """Per-episode randomisation ranges of a zone; each draw is uniform in ``[-r, r]``.
     ``mirror``: half the episodes fly the layout mirrored across the zone's long centre line;
-    ``reverse``: half fly the route backwards (goal to start, checkpoints in reverse order)."""
+    ``reverse``: half fly the route backwards (goal to start, checkpoints in reverse order);
+    ``midroute``: half start at one of the route's checkpoints (drawn uniformly), heading for
+    the next waypoint, so that the later stretches of a long route are met as often as its first.
+    """
 
     obstacle_xy_m: float = 0.0
     start_xy_m: tuple[float, float] = (0.0, 0.0)
@@ -47,6 +50,7 @@ class Randomize:
     goal_xy_m: tuple[float, float] = (0.0, 0.0)
     mirror: bool = False
     reverse: bool = False
+    midroute: bool = False
 
 
 @dataclass(frozen=True)
@@ -404,6 +408,7 @@ def _randomize(reader: _Reader | None) -> Randomize:
         goal_xy_m=pair("goal_xy_m"),
         mirror=reader.boolean("mirror", False),
         reverse=reader.boolean("reverse", False),
+        midroute=reader.boolean("midroute", False),
     )
     reader.done()
     return result
@@ -483,6 +488,8 @@ def _zone(reader: _Reader, name: str, arena_bounds: np.ndarray, shared: tuple) -
     randomize = _randomize(reader.sub("randomize"))
     if randomize.reverse and len(goals) != 1:
         raise reader.error("randomize", "reverse: needs a zone with exactly one goal")
+    if randomize.midroute and not (checkpoints and len(goals) == 1):
+        raise reader.error("randomize", "midroute: needs a zone with checkpoints and one goal")
     sub = reader.sub("generate")
     generator = None if sub is None else generate.parse(sub, bounds)
     reader.done()
@@ -605,26 +612,32 @@ def _episode(zone: Zone, scene: Scene, start, yaw: float, goal) -> Episode:
     )
 
 
-def augmented(zone: Zone, mirror: bool, reverse: bool) -> Zone:
-    """``zone`` with ``randomize.mirror`` / ``randomize.reverse`` switched on where asked (a
-    training augmentation: ``[env] augment_mirror`` / ``augment_reverse``); reversing only
-    where the zone has one goal (a zone of several goals, or none, flies its own way)."""
+def augmented(zone: Zone, mirror: bool, reverse: bool, midroute: bool = False) -> Zone:
+    """``zone`` with ``randomize.mirror`` / ``reverse`` / ``midroute`` switched on where asked
+    (a training augmentation: ``[env] augment_mirror`` / ``augment_reverse`` /
+    ``augment_midroute``); reversing only where the zone has one goal (a zone of several
+    goals, or none, flies its own way), starting mid-route only where it has checkpoints."""
     r = zone.randomize
     flip = r.mirror or mirror
     back = r.reverse or (reverse and len(zone.goals) == 1)
-    if (flip, back) == (r.mirror, r.reverse):
+    middle = r.midroute or (midroute and len(zone.checkpoints) > 0)
+    if (flip, back, middle) == (r.mirror, r.reverse, r.midroute):
         return zone
-    return replace(zone, randomize=replace(r, mirror=flip, reverse=back))
+    return replace(zone, randomize=replace(r, mirror=flip, reverse=back, midroute=middle))
 
 
 def _augmented(zone: Zone, episode: Episode, rng: np.random.Generator) -> Episode:
-    """``episode`` mirrored and/or reversed, each with probability 1/2 where the zone's
-    ``randomize`` asks (no draw where it does not, so other zones' episodes stay as they were)."""
+    """``episode`` mirrored, reversed and/or started mid-route, each with probability 1/2 where
+    the zone's ``randomize`` asks (no draw where it does not, so other zones' episodes stay as
+    they were)."""
     r = zone.randomize
     if r.mirror and rng.random() < 0.5:
         episode = mirrored(episode, zone.scene.bounds)
     if r.reverse and episode.goal is not None and rng.random() < 0.5:
         episode = reversed_route(episode)
+    if r.midroute and episode.goal is not None and len(episode.checkpoints):
+        if rng.random() < 0.5:
+            episode = midroute_start(episode, int(rng.integers(len(episode.checkpoints))))
     return episode
 
 
@@ -659,19 +672,33 @@ def mirrored(episode: Episode, bounds: np.ndarray) -> Episode:
     )
 
 
+def _bearing(origin: np.ndarray, waypoints: np.ndarray, last: np.ndarray) -> float:
+    """The heading (rad) from ``origin`` to the first of ``waypoints`` (``last`` if none)."""
+    ahead = waypoints[0] if len(waypoints) else last
+    return math.atan2(ahead[1] - origin[1], ahead[0] - origin[0])
+
+
+def midroute_start(episode: Episode, k: int) -> Episode:
+    """``episode`` started at its checkpoint ``k`` (0-based) instead of its start: the route
+    from there on, heading for the next waypoint with the start's offset from its own
+    bearing. Where the checkpoint is not clear of the obstacles the episode is unchanged."""
+    start = episode.checkpoints[k, :3].copy()
+    if not _clear(episode.scene, start):
+        return episode
+    checkpoints = episode.checkpoints[k + 1 :].copy()
+    offset = episode.start_yaw_rad - _bearing(episode.start, episode.checkpoints, episode.goal)
+    yaw = _bearing(start, checkpoints, episode.goal) + offset
+    return replace(episode, start=start, start_yaw_rad=yaw, checkpoints=checkpoints)
+
+
 def reversed_route(episode: Episode) -> Episode:
     """``episode`` flown backwards: from the goal, through the checkpoints in reverse order, to
     the start, heading back the way the route came."""
     start, goal = episode.goal.copy(), episode.start.copy()
     checkpoints = episode.checkpoints[::-1].copy()
-
-    def bearing(origin: np.ndarray, waypoints: np.ndarray, last: np.ndarray) -> float:
-        ahead = waypoints[0] if len(waypoints) else last  # the first waypoint from origin
-        return math.atan2(ahead[1] - origin[1], ahead[0] - origin[0])
-
     # keep the start's offset from the route's direction: its yaw less that direction
-    offset = episode.start_yaw_rad - bearing(episode.start, episode.checkpoints, episode.goal)
-    yaw = bearing(start, checkpoints, goal) + offset
+    offset = episode.start_yaw_rad - _bearing(episode.start, episode.checkpoints, episode.goal)
+    yaw = _bearing(start, checkpoints, goal) + offset
     return replace(episode, start=start, start_yaw_rad=yaw, goal=goal, checkpoints=checkpoints)
 
 

@@ -570,7 +570,7 @@ def _validation_line(phase: str, attempt: int, summary: dict) -> str:
 
 def _attempt_of(folder: str) -> int:
     """The 0-based try of a phase folder name (``2-D`` -> 0, ``2-D-try3`` -> 2)."""
-    head, sep, tail = folder.rpartition("-try")
+    _, sep, tail = folder.rpartition("-try")
     return int(tail) - 1 if sep and tail.isdigit() else 0
 
 

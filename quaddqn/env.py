@@ -130,11 +130,12 @@ class NavConfig:
     off_route_m: float = 8.0
     too_far_m: float = 10.0
     route_distance: str = "auto"  # straight | geodesic | auto (geodesic in generated zones)
-    # Training augmentations, on top of each zone's randomize.mirror/reverse: half the training
-    # episodes mirrored / flown backwards. Validation, confirmation, eval and replay fly the
-    # zones as their files say (for_evaluation).
+    # Training augmentations, on top of each zone's randomize.mirror/reverse/midroute: half the
+    # training episodes mirrored / flown backwards / started at a checkpoint. Validation,
+    # confirmation, eval and replay fly the zones as their files say (for_evaluation).
     augment_mirror: bool = False
     augment_reverse: bool = False
+    augment_midroute: bool = False
     rewards: RewardWeights = field(default_factory=RewardWeights)
 
     def __post_init__(self) -> None:
@@ -166,7 +167,7 @@ class NavConfig:
 
     def for_evaluation(self) -> NavConfig:
         """This task without the training augmentations: the zones as their files say."""
-        return replace(self, augment_mirror=False, augment_reverse=False)
+        return replace(self, augment_mirror=False, augment_reverse=False, augment_midroute=False)
 
     @property
     def substeps(self) -> int:
@@ -262,7 +263,9 @@ class NavSimulator:
         self.zone_names = [label for label, _ in chosen]
         self.zone_labels = np.array(self.zone_names, dtype=object)
         self.zones = [
-            arenas.augmented(zone, config.augment_mirror, config.augment_reverse)
+            arenas.augmented(
+                zone, config.augment_mirror, config.augment_reverse, config.augment_midroute
+            )
             for _, zone in chosen
         ]
         self.actions = ACTION_SETS[config.action_set]

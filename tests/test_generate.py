@@ -246,18 +246,48 @@ def test_mirror_and_reverse_draw_half_the_episodes_each(tmp_path):
         arenas.parse(raw, source="blocks.toml")
 
 
+def test_a_midroute_start_flies_the_rest_of_the_route_from_a_checkpoint():
+    zone = arenas.load("wobbles").zone("D")
+    episode = arenas.sample_episode(zone, np.random.default_rng(5))
+    for k in range(len(episode.checkpoints)):
+        later = arenas.midroute_start(episode, k)
+        np.testing.assert_array_equal(later.start, episode.checkpoints[k, :3])
+        np.testing.assert_array_equal(later.checkpoints, episode.checkpoints[k + 1 :])
+        np.testing.assert_array_equal(later.goal, episode.goal)
+        ahead = episode.checkpoints[k + 1, :3] if k + 1 < len(episode.checkpoints) else episode.goal
+        bearing = np.arctan2(*(ahead - later.start)[1::-1])
+        first = np.arctan2(*(episode.checkpoints[0, :3] - episode.start)[1::-1])
+        # the start's offset from its bearing is kept
+        assert np.isclose(
+            np.cos(later.start_yaw_rad - bearing - (episode.start_yaw_rad - first)), 1.0
+        )
+    raw = tomllib.loads((arenas.builtin_dir() / "wobbles.toml").read_text())
+    raw["zones"]["D"]["randomize"]["midroute"] = True
+    mid = arenas.parse(raw, source="w.toml").zone("D")
+    plain = arenas.sample_episode(zone, np.random.default_rng(0)).checkpoints
+    later = sum(
+        len(arenas.sample_episode(mid, np.random.default_rng(seed)).checkpoints) < len(plain)
+        for seed in range(60)
+    )
+    assert 15 < later < 45
+    raw["zones"]["A"].setdefault("randomize", {})["midroute"] = True
+    with pytest.raises(QuaddqnError, match="w.toml: zones.A.randomize: midroute"):
+        arenas.parse(raw, source="w.toml")
+
+
 def test_training_augmentations_switch_on_for_training_and_off_for_evaluation():
     from quaddqn.env import NavConfig, NavSimulator
 
     config = NavConfig(
         arena="fields", zone="wobbles:D,blocks:goals,pillars",
-        augment_mirror=True, augment_reverse=True,
+        augment_mirror=True, augment_reverse=True, augment_midroute=True,
     )  # fmt: skip
     d, goals, pillars = (z.randomize for z in NavSimulator(config, 1).zones)
     assert d.mirror and d.reverse and pillars.mirror and pillars.reverse
     assert goals.mirror and not goals.reverse  # eight goals: no single route to reverse
+    assert d.midroute and not goals.midroute  # zone D has checkpoints, Blocks goals none
     plain = NavSimulator(config.for_evaluation(), 1).zones
-    assert not any(z.randomize.mirror or z.randomize.reverse for z in plain)
+    assert not any(z.randomize.mirror or z.randomize.reverse or z.randomize.midroute for z in plain)
     assert arenas.augmented(plain[0], False, False) is plain[0]
 
 
@@ -266,10 +296,12 @@ def test_a_checkpoint_flies_its_zones_without_the_training_augmentations(tmp_pat
     from quaddqn.checkpoint import load_checkpoint, save_checkpoint
 
     payload = load_checkpoint(SHIPPED)
-    payload["config"]["env"].update(augment_mirror=True, augment_reverse=True)
+    payload["config"]["env"].update(
+        augment_mirror=True, augment_reverse=True, augment_midroute=True
+    )
     save_checkpoint(tmp_path / "augmented.pt", payload)
     config, _ = load_policy(tmp_path / "augmented.pt", zone="D")
-    assert not config.augment_mirror and not config.augment_reverse
+    assert not (config.augment_mirror or config.augment_reverse or config.augment_midroute)
 
 
 # --------------------------------------------------------------------------- across arenas
