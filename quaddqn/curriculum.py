@@ -539,15 +539,21 @@ class CurriculumRun:
             lock.release()
 
 
+#: The fewest threads a try trains on beside others: tries go side by side only where each
+#: still gets this many. On a 2-core AMD EPYC (avx2), zone D tries on two threads met the stop
+#: target in 3 of 7 tries, tries side by side on one thread each in none of 6 (docs/results.md,
+#: "Tries side by side"), and a try alone on two threads takes 0.7x the time of two side by side.
+MIN_TRY_THREADS = 2
+
+
 def concurrent_tries(tries: int, threads: int, cores: int) -> int:
-    """How many tries of a phase train side by side: one a core where the run's threads are
-    left to the machine (``threads`` 0) and it has a core a try to spare; else one at a time
-    (a fixed thread count, a sweep's trial on its one CPU, a one-core machine). The update,
-    near the core's peak, gains 1.7x from a second thread; two tries on a core each train
-    1.9x as fast as one, so on 2 cores two tries take about the time of 1.5 one after another."""
-    if tries <= 1 or threads > 0 or cores < 2:
+    """How many tries of a phase train side by side: as many as the machine has
+    :data:`MIN_TRY_THREADS` cores for where the run's threads are left to it (``threads`` 0);
+    else one at a time (a fixed thread count, a sweep's trial on its one CPU, fewer than 4
+    cores). Side by side a try's share is ``cores // group`` threads."""
+    if tries <= 1 or threads > 0:
         return 1
-    return min(tries, cores)
+    return max(1, min(tries, cores // MIN_TRY_THREADS))
 
 
 def try_groups(tries: int, concurrent: int) -> list[list[int]]:

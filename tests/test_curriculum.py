@@ -331,8 +331,10 @@ def test_the_plain_command_trains_the_curriculum_and_eval_takes_the_folder(tmp_p
     assert result.exit_code == 0 and (tmp_path / "o" / "metrics.csv").is_file()
 
 
-def test_tries_are_grouped_one_a_core_only_where_threads_are_left_to_the_machine():
-    assert curricula.concurrent_tries(3, threads=0, cores=2) == 2
+def test_tries_are_grouped_two_cores_a_try_only_where_threads_are_left_to_the_machine():
+    assert curricula.concurrent_tries(3, threads=0, cores=2) == 1  # a try keeps two threads
+    assert curricula.concurrent_tries(3, threads=0, cores=4) == 2
+    assert curricula.concurrent_tries(3, threads=0, cores=5) == 2
     assert curricula.concurrent_tries(3, threads=0, cores=16) == 3
     assert curricula.concurrent_tries(3, threads=1, cores=2) == 1  # a fixed thread count
     assert curricula.concurrent_tries(3, threads=0, cores=1) == 1
@@ -342,7 +344,11 @@ def test_tries_are_grouped_one_a_core_only_where_threads_are_left_to_the_machine
     assert curricula.try_groups(2, 3) == [[0, 1]]
 
 
-def _side_by_side(monkeypatch, cores=2):
+#: One after another on two threads: the numerics of tries side by side on 4 cores.
+TWO_THREADS = {**TINY, "run": {**TINY["run"], "threads": 2}}
+
+
+def _side_by_side(monkeypatch, cores=4):
     """Threads left to the machine, which has ``cores`` cores: tries train side by side."""
     import quaddqn.machine
 
@@ -351,8 +357,8 @@ def _side_by_side(monkeypatch, cores=2):
 
 
 def test_tries_side_by_side_train_as_they_do_one_after_another(tmp_path, monkeypatch):
-    # One after another on one thread each, and side by side on 2 cores, a core a try.
-    straight = _create(tmp_path / "straight", _tiny_curriculum(tries=2))
+    # One after another on two threads each, and side by side on 4 cores, two cores a try.
+    straight = _create(tmp_path / "straight", _tiny_curriculum(tries=2), tiny=TWO_THREADS)
     straight.run(progress=False, echo=lambda _: None)
     side = _create(tmp_path / "side", _tiny_curriculum(tries=2), tiny=_side_by_side(monkeypatch))
     lines = []
@@ -362,7 +368,7 @@ def test_tries_side_by_side_train_as_they_do_one_after_another(tmp_path, monkeyp
         one, two = tmp_path / "straight" / name, tmp_path / "side" / name
         assert (one / "validation.csv").read_text() == (two / "validation.csv").read_text()
         _same_weights(one / "latest.pt", two / "latest.pt")
-        assert TrainConfig.from_dict(load_checkpoint(two / "latest.pt")["config"]).run.threads == 1
+        assert TrainConfig.from_dict(load_checkpoint(two / "latest.pt")["config"]).run.threads == 2
     a = curricula.read_state(tmp_path / "straight")["phases"][1]
     b = curricula.read_state(tmp_path / "side")["phases"][1]
     assert a["tried"] == b["tried"] and a["picked"] == b["picked"]
@@ -390,7 +396,7 @@ def test_tries_side_by_side_stopped_by_a_signal_resume_to_the_same_networks(tmp_
     import threading
     import time
 
-    straight = _create(tmp_path / "straight", _tiny_curriculum(tries=2))
+    straight = _create(tmp_path / "straight", _tiny_curriculum(tries=2), tiny=TWO_THREADS)
     straight.run(progress=False, echo=lambda _: None)
     split = _create(tmp_path / "split", _tiny_curriculum(tries=2), tiny=_side_by_side(monkeypatch))
     tries = [tmp_path / "split" / name for name in ("2-second", "2-second-try2")]
