@@ -369,8 +369,8 @@ class CurriculumRun:
 
     def _run_tries(self, index: int, progress, echo, on_validation) -> dict:
         """The tries of phase ``index`` not yet finished, until one meets the target: one at a
-        time, or, where the machine has a core a try to spare (:func:`concurrent_tries`),
-        in groups trained side by side in processes of their own."""
+        time, or, where the machine has cores for several (:func:`concurrent_tries`), in
+        groups trained side by side in processes of their own."""
         phase = self.phases[index]
         tries = int(phase.get("tries", 1))
         if "concurrent" not in phase:
@@ -444,14 +444,16 @@ class CurriculumRun:
         ended = {"episodes": 0, "global_step": 0, "wall_s": 0.0, "recent_success_rate": None}
         ended.update(interrupted=True, stopped=False, phase=phase["name"])
 
+        report = None if on_validation is None else _with_phase(on_validation, phase["name"], index)
+
         def handle(attempt: int, message: tuple) -> None:
             kind, *payload = message
             if kind == "echo":
                 echo(payload[0])
             elif kind == "validation":
                 echo(_validation_line(phase["name"], attempt, payload[0]))
-                if on_validation is not None:
-                    on_validation({**payload[0], "phase": phase["name"], "phase_index": index})
+                if report is not None:
+                    report(payload[0])
             elif kind == "error":
                 errors.append(payload[0])
                 summaries[attempt] = ended
