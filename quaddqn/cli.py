@@ -322,12 +322,14 @@ def epsilon_greedy(act, n_actions: int, epsilon: float, seed: int):
         chosen = act(obs)  # every call, as a stateful policy expects
         return schedules.epsilon_greedy(lambda: chosen, len(chosen), n_actions, epsilon, rng)
 
+    if hasattr(act, "bind"):  # a policy that sees the map is handed the simulator through it
+        noisy.bind = act.bind
     return noisy
 
 
 _policy_option = click.option(
     "--policy",
-    type=click.Choice(["random", "straight", "reactive"]),
+    type=click.Choice(["random", "straight", "reactive", "planner"]),
     default=None,
     help="Evaluate a baseline instead of a checkpoint.",
 )

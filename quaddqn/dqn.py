@@ -202,6 +202,9 @@ class DQNConfig:
     eps_end: float = 0.05
     eps_decay_steps: int = 20_000  # env steps of the linear decay (about 300 early episodes)
     eps_fraction: float | None = None  # if set: decay over this fraction of the run's steps
+    # > 0: this share of training episodes is flown by the planner that sees the map
+    # (quaddqn.planner), its transitions stored like any other: demonstrations for the replay
+    demo_share: float = 0.0
     n_step: int = 3  # n-step returns (1: the paper's one-step target; 3 learns faster here)
     huber: bool = True  # Huber (smooth L1) loss; false: mean squared error
     max_grad_norm: float = 10.0  # gradient clipping by global norm; <= 0: off
@@ -250,6 +253,7 @@ class DQNConfig:
                     "eps_fraction",
                     "in [0, 1]",
                 ),
+                (0.0 <= self.demo_share < 1.0, "demo_share", "in [0, 1)"),
                 (self.n_step >= 1, "n_step", ">= 1"),
                 (self.hidden >= 1, "hidden", ">= 1"),
                 (self.precision in ("auto", "fp32", "bf16"), "precision", "auto, fp32 or bf16"),

@@ -55,6 +55,9 @@ def run_episodes(
     n = max(1, min(num_envs, episodes))
     env = NavVectorEnv(n, config, autoreset=False)
     sim = env.sim
+    bind = getattr(policy, "bind", None)
+    if bind is not None:  # a policy that sees the map (quaddqn.planner)
+        bind(sim)
     slot_episode = np.full(n, -1, dtype=np.int64)
     next_episode = 0
     rows: dict[int, dict] = {}

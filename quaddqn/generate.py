@@ -7,6 +7,11 @@ same seed gives the same layout. Families (``family = ...``):
 - ``slalom``: walls across the zone, spread along the start--goal line, each leaving a gap
   (``gap_m``) at alternating sides (``count`` walls, ``thickness_m``);
 - ``rooms``: walls across the zone, each with a door (``gap_m`` wide) at a random place;
+- slalom and rooms: with ``spacing_m`` set, consecutive walls stand at least that far apart,
+  and the first and last that far from the start and the goal (drawn uniformly among the
+  placements that keep it; fewer walls than ``count`` where the route leaves no room). A
+  drone at constant speed turns on a circle: a gap far to the side of a wall that stands
+  closer behind the last than about two turning radii cannot be reached.
 - ``streets``: a grid of blocks (sides ``size_m``) and streets between them (``gap_m`` wide),
   each block present with probability ``fill``;
 - ``mix``: ``count`` obstacles, each a pillar, a turned block (``size_m``) or a short wall.
@@ -50,6 +55,7 @@ class Generator:
     radius_m: tuple[float, float] = (0.3, 0.6)
     size_m: tuple[float, float] = (1.0, 3.0)
     gap_m: tuple[float, float] = (1.5, 3.0)
+    spacing_m: float = 0.0  # slalom, rooms: least distance between consecutive walls (0: any)
     thickness_m: tuple[float, float] = (0.2, 0.5)
     fill: float = 0.6
     height_m: float = 4.0
@@ -116,6 +122,9 @@ def parse(reader, zone_bounds: np.ndarray) -> Generator:
     fill = reader.number("fill", 0.6, minimum=0.0)
     if fill > 1:
         raise reader.error("fill", f"must be a fraction in [0, 1], got {fill:g}")
+    if reader.has("spacing_m") and family not in ("slalom", "rooms"):
+        raise reader.error("spacing_m", f"is not a key of {family} (only slalom and rooms)")
+    spacing = reader.number("spacing_m", 0.0, minimum=0.0)
     tries = reader.number("tries", 50, minimum=1)
     if tries != int(tries):
         raise reader.error("tries", f"must be a whole number, got {tries:g}")
@@ -126,6 +135,7 @@ def parse(reader, zone_bounds: np.ndarray) -> Generator:
         radius_m=span("radius_m", (0.3, 0.6), strict=True),
         size_m=span("size_m", (1.0, 3.0), strict=True),
         gap_m=span("gap_m", (1.5, 3.0), strict=True),
+        spacing_m=spacing,
         thickness_m=span("thickness_m", (0.2, 0.5), strict=True),
         fill=fill,
         height_m=height,
@@ -216,11 +226,15 @@ def draw(
                         break
     elif g.family in ("slalom", "rooms"):
         n = int(rng.integers(g.count[0], g.count[1] + 1))
-        s0, s1 = _route_span(bounds, start, goal, along, g.keep_clear_m)
+        s0, s1 = _route_span(bounds, start, goal, along, max(g.keep_clear_m, g.spacing_m))
         c_lo, c_hi = _extent(bounds, across)
         flip = rng.integers(2)
-        for k in range(n):
-            s = s0 + (s1 - s0) * (k + 0.5 + rng.uniform(-0.25, 0.25)) / n
+        spaced = _spaced_places(rng, n, s0, s1, g.spacing_m) if g.spacing_m > 0 else None
+        for k in range(n if spaced is None else len(spaced)):
+            if spaced is None:  # evenly, each wall jittered by a quarter of the pitch
+                s = s0 + (s1 - s0) * (k + 0.5 + rng.uniform(-0.25, 0.25)) / n
+            else:
+                s = spaced[k]
             thick = rng.uniform(*g.thickness_m)
             gap = rng.uniform(*g.gap_m)
             if g.family == "slalom":
@@ -330,6 +344,14 @@ def _extent(bounds: np.ndarray, axis: np.ndarray) -> tuple[float, float]:
     corners = np.array([[x, y] for x in bounds[:, 0] for y in bounds[:, 1]])
     proj = corners @ axis
     return float(proj.min()), float(proj.max())
+
+
+def _spaced_places(rng: np.random.Generator, n: int, s0: float, s1: float, spacing: float):
+    """Where up to ``n`` walls stand along the route's span ``[s0, s1]``, consecutive ones at
+    least ``spacing`` apart: uniformly among such placements, as many walls as fit."""
+    n = min(n, int((s1 - s0) // spacing) + 1) if s1 > s0 else 1
+    slack = max(s1 - s0 - (n - 1) * spacing, 0.0)
+    return (np.sort(rng.uniform(0.0, slack, n)) + s0 + spacing * np.arange(n)).tolist()
 
 
 def _route_span(bounds, start, goal, along, keep: float) -> tuple[float, float]:

@@ -3,10 +3,12 @@
 - ``random``: a uniformly random action every step;
 - ``straight``: always the action closest to "no turn";
 - ``reactive``: steer toward the deepest free gap in the depth image, biased toward the goal's
-  bearing (a classic "follow the gap" controller).
+  bearing (a classic "follow the gap" controller);
+- ``planner``: not a policy of the camera but one that sees the map (:mod:`quaddqn.planner`):
+  what the drone can fly at all.
 
 Every policy maps a batch of observations (the env's Dict, with a leading batch axis) to actions
-``(N,)``.
+``(N,)``; one with a ``bind(sim)`` method is handed the simulator first (the runner's job).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 
 from quaddqn.env import ACTION_SETS, NavConfig, decode_depth
 
-POLICIES = ("random", "straight", "reactive")
+POLICIES = ("random", "straight", "reactive", "planner")
 
 
 class RandomPolicy:
@@ -102,4 +104,8 @@ def make_policy(name: str, config: NavConfig, rng: np.random.Generator):
         return StraightPolicy(config)
     if name == "reactive":
         return ReactivePolicy(config)
+    if name == "planner":
+        from quaddqn.planner import PlannerPolicy
+
+        return PlannerPolicy(config)
     raise ValueError(f"unknown policy {name!r}")

@@ -37,6 +37,7 @@ METRIC_COLUMNS = (
     "min_clearance_m",
     *EPISODE_COLUMNS,  # roll, pitch, yaw, sharp commands (quaddqn.episodes)
     "epsilon",
+    "demo",  # 1: the planner flew this episode (dqn.demo_share)
     "wall_s",
 )
 VALIDATION_COLUMNS = (

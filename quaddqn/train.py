@@ -141,6 +141,16 @@ class Trainer:
         self._lock: RunLock | None = None
         #: Called with every validation's summary (a sweep's trial reports them to Ray Tune).
         self.on_validation = None
+        # Demonstrations: which drones' episodes the planner flies, drawn per episode from a
+        # generator of their own (a run without them draws nothing and trains as before).
+        self.demo = np.zeros(cfg.run.num_envs, dtype=bool)
+        self.demo_rng = np.random.default_rng([seed, 0xDE30])
+        self.planner = None
+        if cfg.dqn.demo_share > 0:
+            from quaddqn.planner import PlannerPolicy
+
+            self.planner = PlannerPolicy(cfg.env, context="dqn.demo_share")
+            self.planner.bind(self.env.sim)
 
     # ------------------------------------------------------------ setup
     def _init_from(self, path: Path) -> None:
@@ -172,6 +182,12 @@ class Trainer:
         files.write_text(self.run_dir / "validation.csv", files.csv_text(columns, []))
         self.obs, _ = self.env.reset(seed=self.seed * 1000)
         self.memory.start(self.obs["depth"], self.obs["goal"])
+        self._draw_demos(np.arange(self.config.run.num_envs))
+
+    def _draw_demos(self, envs: np.ndarray) -> None:
+        """Whether the planner flies the episodes drones ``envs`` start now (dqn.demo_share)."""
+        if self.planner is not None:
+            self.demo[envs] = self.demo_rng.random(len(envs)) < self.config.dqn.demo_share
 
     # ------------------------------------------------------------ the loop
     def epsilon(self) -> float:
@@ -196,6 +212,8 @@ class Trainer:
         cfg, n = self.config.dqn, self.config.run.num_envs
         epsilon = self.epsilon()
         actions = self.learner.act(self.obs, epsilon, self.rng)
+        for i in np.flatnonzero(self.demo):
+            actions[i] = self.planner.action(int(i))
         next_obs, reward, terminated, truncated, info = self.env.step(actions)
         done = terminated | truncated
         # TRY NOT TO MODIFY: store the true final observation of episodes that ended, so that
@@ -212,6 +230,8 @@ class Trainer:
             self.memory.start(next_obs["depth"][envs], next_obs["goal"][envs], envs)
         self.stats.add(info, actions)
         rows = [self._finish(int(i), info, epsilon) for i in np.flatnonzero(done)]
+        if done.any():
+            self._draw_demos(np.flatnonzero(done))
         self.obs = next_obs
 
         before = self.global_step
@@ -246,12 +266,14 @@ class Trainer:
             "min_clearance_m": float(info["min_clearance_m"][i]),
             **self.stats.row(i),
             "epsilon": epsilon,
+            "demo": int(self.demo[i]),
             "wall_s": self.wall_s,
         }
         self.stats.clear(i)
         self.episodes += 1
-        self.recent_success.append(float(row["success"]))
-        self.recent_return.append(row["return"])
+        if not self.demo[i]:  # the network's own episodes rank it, not the planner's
+            self.recent_success.append(float(row["success"]))
+            self.recent_return.append(row["return"])
         return row
 
     def score(self) -> float | None:
@@ -297,6 +319,8 @@ class Trainer:
             "rng": numpy_rng_state(self.rng),
             "torch_rng": torch_rng_state(),
             "last_losses": dict(self.last_losses),
+            "demo": self.demo.copy(),
+            "demo_rng": numpy_rng_state(self.demo_rng),
         }
 
     def save(self) -> None:
@@ -350,6 +374,9 @@ class Trainer:
         set_numpy_rng_state(self.rng, payload["rng"])
         set_torch_rng_state(payload["torch_rng"])
         self.last_losses = dict(payload["last_losses"])
+        if "demo" in payload:  # resume files written before demonstrations have none
+            self.demo[:] = np.asarray(payload["demo"], dtype=bool)
+            set_numpy_rng_state(self.demo_rng, payload["demo_rng"])
 
     # ------------------------------------------------------------ driver
     def lock(self) -> None:

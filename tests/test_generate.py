@@ -80,6 +80,27 @@ def test_every_family_ships_and_some_obstacles_move():
     assert sum(movers) > 0
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.sampled_from(["slalom", "rooms"]), st.integers(0, 2**32 - 1))
+def test_spaced_walls_keep_their_spacing_from_each_other_the_start_and_the_goal(family, seed):
+    zone = FIELDS.zone(family)
+    spacing = zone.generate.spacing_m
+    assert spacing > 0
+    episode = arenas.sample_episode(zone, np.random.default_rng(seed))
+    # walls run across the zone (along y here); a wall's pieces share its x
+    walls = np.unique(np.round(episode.scene.boxes[:, 0], 9))
+    assert zone.generate.count[0] <= len(walls) <= zone.generate.count[1]
+    assert (np.diff(walls) >= spacing - 1e-9).all()
+    assert walls[0] - episode.start[0] >= spacing - 1e-9
+    assert episode.goal[0] - walls[-1] >= spacing - 1e-9
+
+
+def test_spaced_walls_are_as_many_as_fit():
+    places = generate._spaced_places(np.random.default_rng(0), 9, 0.0, 20.0, 6.0)
+    assert len(places) == 4 and np.all(np.diff(places) >= 6.0 - 1e-12)
+    assert 0.0 <= places[0] and places[-1] <= 20.0
+
+
 def _arena(generate_table: dict) -> dict:
     zone = {"start": [2.0, 5.0, 1.5], "goal": [28.0, 5.0, 1.5], "generate": generate_table}
     return {"bounds": {"min": [0.0, 0.0, 0.0], "max": [30.0, 10.0, 5.0]}, "zones": {"G": zone}}
@@ -100,6 +121,10 @@ def _arena(generate_table: dict) -> dict:
         ({"family": "mix", "count": [1, 2], "height_m": 9.0}, "zones.G.generate.height_m", "<="),
         ({"family": "mix", "count": [1, 2], "colour": "red"}, "zones.G.generate.colour",
          "unknown key"),
+        ({"family": "pillars", "count": [1, 2], "spacing_m": 5.0}, "zones.G.generate.spacing_m",
+         "only slalom and rooms"),
+        ({"family": "rooms", "count": [1, 2], "spacing_m": -1.0}, "zones.G.generate.spacing_m",
+         ">= 0"),
         ({"family": "pillars", "count": [400, 400], "radius_m": [0.6, 0.6], "tries": 3},
          "zones.G.generate", "no feasible layout in 3 draws"),
     ],

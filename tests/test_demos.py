@@ -1,0 +1,95 @@
+"""Demonstrations: a share of training episodes flown by the planner, stored like any other,
+drawn reproducibly, resumed exactly, and left out of the network's own training score."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import tiny_config
+
+from quaddqn.dqn import DQNConfig
+from quaddqn.env import NavConfig
+from quaddqn.errors import QuaddqnError
+from quaddqn.planner import PlannerPolicy
+from quaddqn.train import Trainer, resume
+
+
+def _demo_config(steps: int, share: float = 0.5):
+    config = tiny_config(steps, zone="B")
+    return replace(config, dqn=replace(config.dqn, demo_share=share))
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for row in rows:
+        row.pop("wall_s")
+    return rows
+
+
+def test_demo_episodes_fly_the_planner_s_actions_and_are_marked(tmp_path):
+    trainer = Trainer(_demo_config(240), tmp_path / "run", seed=1)
+    trainer.start()
+    # a second planner on the same simulator says what a demonstrating drone must do
+    shadow = PlannerPolicy(trainer.config.env)
+    shadow.bind(trainer.env.sim)
+    flown = []
+    step = trainer.env.step
+
+    def recording_step(actions):
+        flown.append(np.array(actions, copy=True))
+        return step(actions)
+
+    trainer.env.step = recording_step
+    checked, rows = 0, []
+    while not trainer.done():
+        expected = {int(i): shadow.action(int(i)) for i in np.flatnonzero(trainer.demo)}
+        rows += trainer.step()
+        for i, action in expected.items():
+            assert flown[-1][i] == action
+            checked += 1
+    demos = [r for r in rows if r["demo"] == 1]
+    assert 0 < len(demos) < len(rows), "about half the episodes should be demonstrations"
+    assert checked > 0
+    # the network's training score counts its own episodes only
+    own = [float(r["success"]) for r in rows if r["demo"] == 0][-trainer.recent_success.maxlen :]
+    assert list(trainer.recent_success) == own
+
+
+def test_demos_leave_a_run_without_them_as_it_was(tmp_path):
+    plain = Trainer(tiny_config(160, zone="B"), tmp_path / "plain", seed=2)
+    plain.start()
+    plain.run(progress=False)
+    assert plain.planner is None and not plain.demo.any()
+    rows = _rows(tmp_path / "plain" / "metrics.csv")
+    assert rows and all(r["demo"] == "0" for r in rows)
+
+
+def test_a_run_with_demos_resumes_exactly(tmp_path):
+    straight = Trainer(_demo_config(320), tmp_path / "straight", seed=3)
+    straight.start()
+    straight.run(progress=False)
+    first = Trainer(_demo_config(160), tmp_path / "split", seed=3)
+    first.start()
+    first.run(progress=False)
+    second = resume(tmp_path / "split", steps=320)
+    second.run(progress=False)
+    a, b = straight.learner.online.state_dict(), second.learner.online.state_dict()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    assert _rows(tmp_path / "straight" / "metrics.csv") == _rows(tmp_path / "split" / "metrics.csv")
+    assert any(r["demo"] == "1" for r in _rows(tmp_path / "split" / "metrics.csv"))
+
+
+def test_demo_share_is_validated_and_needs_yaw_rate_actions():
+    with pytest.raises(QuaddqnError, match="demo_share"):
+        DQNConfig(demo_share=1.0)
+    config = _demo_config(40)
+    config = replace(config, env=NavConfig(zone="B", action_set="roll3"))
+    with pytest.raises(QuaddqnError, match=r"action_set: the planner \(dqn.demo_share\)"):
+        Trainer(config, Path("/nonexistent/never-made"), seed=0)
