@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from quaddqn import geodesic
-from quaddqn.env import ACTION_SETS, NavConfig, _yaw
+from quaddqn.env import ACTION_SETS, NavConfig, euler_angles
 from quaddqn.errors import QuaddqnError
 from quaddqn.sim.scene import KIND_BOX, KIND_CYLINDER, Scene
 
@@ -63,26 +63,31 @@ class PlannerPolicy:
         self.order = np.argsort(np.abs(per_step).sum(axis=1), kind="stable")
         self.margin_m = margin_m
         self.sim = None
-        self._scenes: list = []  # the layouts the maps were made for (held, compared by identity)
+        # The layouts (held, compared by identity) and routes the maps were made for: a zone
+        # may keep its scene from one episode to the next and change only the goal.
+        self._scenes: list = []
+        self._routes: list = []
         self._maps: list[_Map | None] = []
 
     def bind(self, sim) -> None:
-        """Fly the drones of ``sim`` (a :class:`quaddqn.env.NavSim`); called once by the runner."""
+        """Fly the drones of ``sim`` (a :class:`quaddqn.env.NavSimulator`); called once by the
+        runner."""
         self.sim = sim
         self._scenes = [None] * sim.n
+        self._routes = [None] * sim.n
         self._maps = [None] * sim.n
 
     def _map(self, i: int) -> _Map:
         """Drone ``i``'s map of its layout (made once a layout: a new episode sets a new scene)."""
         sim = self.sim
         scene = sim.batch.scene(i)
-        if self._scenes[i] is not scene:
-            count = int(sim.routes.count[i])
-            route = sim.routes.waypoints[i, :count] if count else sim.routes.origin[i : i + 1]
+        count = int(sim.routes.count[i])
+        route = sim.routes.waypoints[i, :count] if count else sim.routes.origin[i : i + 1]
+        if self._scenes[i] is not scene or not np.array_equal(self._routes[i], route):
             self._maps[i] = _Map.of(
                 scene, float(sim.altitude[i]), route, sim.params.radius_m, self.margin_m
             )
-            self._scenes[i] = scene
+            self._scenes[i], self._routes[i] = scene, route.copy()
         return self._maps[i]
 
     def action(self, i: int) -> int:
@@ -90,7 +95,7 @@ class PlannerPolicy:
         sim = self.sim
         world = self._map(i)
         k = int(min(sim.routes.next[i], len(world.fields) - 1))
-        yaw = float(_yaw(sim.state[i : i + 1, 6:10])[0])
+        yaw = float(euler_angles(sim.state[i : i + 1, 6:10])[2][0])
         return self._choose(world, k, sim.state[i, 0:2], yaw, float(sim.time_s[i]))
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:

@@ -88,3 +88,15 @@ def test_the_planner_flies_slalom_and_rooms_from_the_cli(tmp_path):
     again = CliRunner().invoke(main, args[:-2] + ["--json", str(tmp_path / "again.json")])
     assert again.exit_code == 0
     assert json.loads((tmp_path / "again.json").read_text())["rows"] == summary["rows"]
+
+
+def test_a_new_route_on_the_same_layout_gets_a_new_map():
+    _, env, planner = _bound("goals", arena="blocks", n=1)
+    sim = env.sim
+    first = planner._map(0)
+    assert planner._map(0) is first  # made once a layout
+    count = int(sim.routes.count[0])
+    sim.routes.waypoints[0, count - 1, :2] += 5.0  # the same scene, another goal
+    second = planner._map(0)
+    assert second is not first
+    assert not np.array_equal(second.fields[-1], first.fields[-1])
