@@ -135,7 +135,13 @@ class PlannerPolicy:
         clear_for = np.where(blocked.any(axis=1), blocked.argmax(axis=1), horizon)
         last = np.maximum(clear_for - 1, 0)
         pick = np.arange(len(x))
-        to_go = _bilinear(world.fields[k], grid, x[pick, last], y[pick, last])
+        field, (fh, fw) = world.fields[k], grid.blocked.shape
+        to_go = np.array(
+            [
+                geodesic.sample_reference(field, fh, fw, grid.origin, grid.resolution_m, point)
+                for point in zip(x[pick, last], y[pick, last], strict=True)
+            ]
+        )
         return (horizon - clear_for) * _STEP_COST + to_go
 
 
@@ -252,17 +258,3 @@ class _Map:
                 d = outside + np.minimum(np.maximum(qx, qy), 0.0)
             near |= d < reach_m
         return near
-
-
-def _bilinear(field: np.ndarray, grid: geodesic.Grid, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """:func:`quaddqn.geodesic.sample` for many points at once (cell centres are the nodes)."""
-    h, w = field.shape
-    u = np.clip((x - grid.origin[0]) / grid.resolution_m - 0.5, 0.0, w - 1.0)
-    v = np.clip((y - grid.origin[1]) / grid.resolution_m - 0.5, 0.0, h - 1.0)
-    c0 = np.minimum(np.floor(u).astype(np.int64), max(w - 2, 0))
-    r0 = np.minimum(np.floor(v).astype(np.int64), max(h - 2, 0))
-    c1, r1 = np.minimum(c0 + 1, w - 1), np.minimum(r0 + 1, h - 1)
-    fu, fv = u - c0, v - r0
-    top = field[r0, c0] * (1 - fu) + field[r0, c1] * fu
-    bottom = field[r1, c0] * (1 - fu) + field[r1, c1] * fu
-    return top * (1 - fv) + bottom * fv

@@ -6,7 +6,9 @@ import path."""
 
 from __future__ import annotations
 
+import csv
 from dataclasses import asdict, replace
+from pathlib import Path
 
 import tomli_w
 
@@ -61,3 +63,12 @@ def toml_text(env: NavConfig, dqn: DQNConfig, **run) -> str:
 def _changed(config, default) -> dict:
     mine, base = asdict(config), asdict(default)
     return {k: v for k, v in mine.items() if v != base[k] and v is not None}
+
+
+def metric_rows(path: Path) -> list[dict]:
+    """A run's ``metrics.csv`` rows as read back, without the wall-clock column."""
+    with open(path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for row in rows:
+        row.pop("wall_s")
+    return rows

@@ -3,13 +3,13 @@ drawn reproducibly, resumed exactly, and left out of the network's own training 
 
 from __future__ import annotations
 
-import csv
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import metric_rows as _rows
 from conftest import tiny_config
 
 from quaddqn.dqn import DQNConfig
@@ -22,14 +22,6 @@ from quaddqn.train import Trainer, resume
 def _demo_config(steps: int, share: float = 0.5):
     config = tiny_config(steps, zone="B")
     return replace(config, dqn=replace(config.dqn, demo_share=share))
-
-
-def _rows(path: Path) -> list[dict]:
-    with open(path, newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    for row in rows:
-        row.pop("wall_s")
-    return rows
 
 
 def test_demo_episodes_fly_the_planner_s_actions_and_are_marked(tmp_path):

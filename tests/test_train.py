@@ -15,20 +15,13 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from conftest import metric_rows as _metrics
 from conftest import tiny_config, with_run
 
 from quaddqn.checkpoint import load_checkpoint
 from quaddqn.cli import main
 from quaddqn.runconfig import TrainConfig
 from quaddqn.train import Trainer, resume
-
-
-def _metrics(path: Path) -> list[dict]:
-    with open(path, newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    for row in rows:
-        row.pop("wall_s")
-    return rows
 
 
 @pytest.mark.parametrize("average", [0.0, 0.9])
