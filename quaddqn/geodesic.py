@@ -6,11 +6,12 @@ altitude: cell ``(row, col)`` covers ``x`` in ``origin[0] + [col, col + 1) * res
 inside or within ``inflate_m`` of an obstacle that reaches the altitude band, of a mover
 anywhere along its sweep, or of the bounds' walls.
 
-:func:`distance_field` is the geodesic distance (m) from every cell to a point: Dijkstra on the
-8-connected grid (steps of one cell or one diagonal, a diagonal only where both cells beside it
-are free), over free cells first; cells it cannot reach that way (blocked ones, enclosed pockets)
-then take the distance to the nearest reached cell plus that cell's value, so a field has no
-infinities and a drone grazing an obstacle still reads a sensible distance. The kernel has a
+:func:`distance_field` is the geodesic distance (m) from every cell to a point: Dijkstra (on a
+bucket queue, see :func:`_settle`) on the 8-connected grid (steps of one cell or one diagonal, a
+diagonal only where both cells beside it are free), over free cells first; cells it cannot reach
+that way (blocked ones, enclosed pockets) then take the distance to the nearest reached cell plus
+that cell's value, so a field has no infinities and a drone grazing an obstacle still reads a
+sensible distance. The kernel has a
 plain-Python reference (:func:`distance_field_reference`, ``heapq``) that the tests hold it to.
 
 :func:`reachable` answers the feasibility question of a generated layout: is there a path of
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -200,51 +202,36 @@ def _sources(grid: Grid, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True)
-def _heap_push(keys, items, size, key, item):
-    i = size
-    keys[i], items[i] = key, item
-    while i > 0:
-        parent = (i - 1) // 2
-        if keys[parent] < keys[i] or (keys[parent] == keys[i] and items[parent] <= items[i]):
-            break
-        keys[parent], keys[i] = keys[i], keys[parent]
-        items[parent], items[i] = items[i], items[parent]
-        i = parent
-    return size + 1
+def _settle(cells, keys, count, out, skip, corners, res, dr, dc, head, nxt, ecell, ekey):
+    """Dijkstra from the ``count`` cells ``cells`` (flat indices) at distances ``keys`` into
+    every cell not in ``skip``; with ``corners``, a diagonal only where both cells beside it are
+    not in ``skip`` either.
 
-
-@njit(cache=True)
-def _heap_pop(keys, items, size):
-    key, item = keys[0], items[0]
-    size -= 1
-    keys[0], items[0] = keys[size], items[size]
-    i = 0
-    while True:
-        left, right, best = 2 * i + 1, 2 * i + 2, i
-        if left < size and (
-            keys[left] < keys[best] or (keys[left] == keys[best] and items[left] < items[best])
-        ):
-            best = left
-        if right < size and (
-            keys[right] < keys[best] or (keys[right] == keys[best] and items[right] < items[best])
-        ):
-            best = right
-        if best == i:
-            break
-        keys[best], keys[i] = keys[i], keys[best]
-        items[best], items[i] = items[i], items[best]
-        i = best
-    return key, item, size
-
-
-@njit(cache=True)
-def _settle(keys, items, size, out, skip, corners, res, dr, dc):
-    """Dijkstra from the ``size`` cells on the heap into every cell not in ``skip``; with
-    ``corners``, a diagonal only where both cells beside it are not in ``skip`` either."""
+    A bucket queue (Dial's algorithm) in place of a heap: bucket ``b`` holds the labels in
+    ``[b, b + 1) * res``. Every step is at least ``res`` long, so a cell popped from bucket ``b``
+    can only lower labels into later buckets: when bucket ``b`` comes up, its cells' labels are
+    final, in whatever order they are popped, and each cell's distance is the same least sum a
+    heap would give. ``head`` (every bucket a label can reach, see :func:`distance_field`)
+    comes in all -1 and is left so, every bucket drained; ``nxt``/``ecell``/``ekey`` hold
+    ``count`` plus 8 entries a cell."""
     h, w = out.shape
     diag = res * math.sqrt(2.0)
-    while size > 0:
-        d, cell, size = _heap_pop(keys, items, size)
+    nb = head.shape[0]
+    size, top = 0, 0
+    for k in range(count):
+        b = min(int(keys[k] / res), nb - 1)
+        ecell[size], ekey[size], nxt[size] = cells[k], keys[k], head[b]
+        head[b] = size
+        size += 1
+        top = max(top, b)
+    b = 0
+    while b <= top:
+        e = head[b]
+        if e < 0:
+            b += 1
+            continue
+        head[b] = nxt[e]
+        d, cell = ekey[e], ecell[e]
         r, c = cell // w, cell % w
         if d > out[r, c]:
             continue
@@ -257,49 +244,87 @@ def _settle(keys, items, size, out, skip, corners, res, dr, dc):
             nd = d + (res if m < 4 else diag)
             if nd < out[rr, cc]:
                 out[rr, cc] = nd
-                size = _heap_push(keys, items, size, nd, rr * w + cc)
+                nbk = min(max(int(nd / res), b), nb - 1)
+                ecell[size], ekey[size], nxt[size] = rr * w + cc, nd, head[nbk]
+                head[nbk] = size
+                size += 1
+                top = max(top, nbk)
 
 
 @njit(cache=True)
-def _dijkstra(blocked, res, src_rows, src_cols, src_values, dr, dc, out):
+def _dijkstra(blocked, res, src_rows, src_cols, src_values, dr, dc, out, work):
+    head, nxt, ecell, ekey, cells, keys = work
     h, w = blocked.shape
-    n = h * w
     out[:, :] = np.inf
-    keys = np.empty(8 * n + 9 + n)
-    items = np.empty(8 * n + 9 + n, dtype=np.int64)
     # Pass 1: free cells only; a diagonal needs both cells beside it free.
-    size = 0
+    count = 0
     for k in range(src_rows.shape[0]):
         r, c = src_rows[k], src_cols[k]
         if src_values[k] < out[r, c]:
             out[r, c] = src_values[k]
-            size = _heap_push(keys, items, size, src_values[k], r * w + c)
-    _settle(keys, items, size, out, blocked, True, res, dr, dc)
+            cells[count], keys[count] = r * w + c, src_values[k]
+            count += 1
+    _settle(cells, keys, count, out, blocked, True, res, dr, dc, head, nxt, ecell, ekey)
     # Pass 2: what pass 1 did not reach, from every reached cell, through anything.
+    # Its sources are the reached cells beside an unreached one, found from the unreached
+    # side (the fewer cells).
     reached = out < np.inf
-    size = 0
+    source = np.zeros((h, w), dtype=np.bool_)
     for r in range(h):
         for c in range(w):
-            if reached[r, c] and _borders_unreached(reached, r, c, dr, dc):
-                size = _heap_push(keys, items, size, out[r, c], r * w + c)
-    _settle(keys, items, size, out, reached, False, res, dr, dc)
+            if not reached[r, c]:
+                for m in range(8):
+                    rr, cc = r + dr[m], c + dc[m]
+                    if 0 <= rr < h and 0 <= cc < w and reached[rr, cc]:
+                        source[rr, cc] = True
+    count = 0
+    for r in range(h):
+        for c in range(w):
+            if source[r, c]:
+                cells[count], keys[count] = r * w + c, out[r, c]
+                count += 1
+    _settle(cells, keys, count, out, reached, False, res, dr, dc, head, nxt, ecell, ekey)
 
 
-@njit(cache=True, inline="always")
-def _borders_unreached(reached, r, c, dr, dc):
-    h, w = reached.shape
-    for m in range(8):
-        rr, cc = r + dr[m], c + dc[m]
-        if 0 <= rr < h and 0 <= cc < w and not reached[rr, cc]:
-            return True
-    return False
+class _Scratch(threading.local):
+    """The search's scratch arrays, kept between calls (one set a thread): fresh ones of a few
+    MB cost more in page faults than the search itself."""
+
+    def __init__(self) -> None:
+        self.cells = self.buckets = -1
+        self.arrays: tuple = ()
+
+    def get(self, cells: int, buckets: int) -> tuple:
+        """Room for a grid of ``cells`` cells whose labels reach at most bucket ``buckets``:
+        bucket heads, entries (next, cell, key: a source or 8 relaxations a cell) and sources."""
+        if cells > self.cells or buckets > self.buckets:
+            self.cells, self.buckets = max(cells, self.cells), max(buckets, self.buckets)
+            entries = 9 * self.cells + 9
+            self.arrays = (
+                np.full(self.buckets, -1, dtype=np.int64),
+                np.empty(entries, dtype=np.int64),
+                np.empty(entries, dtype=np.int64),
+                np.empty(entries),
+                np.empty(self.cells + 9, dtype=np.int64),
+                np.empty(self.cells + 9),
+            )
+        return self.arrays
+
+
+_SCRATCH = _Scratch()
 
 
 def distance_field(grid: Grid, point: np.ndarray) -> np.ndarray:
     """Geodesic distance (m) ``(H, W)`` float64 from every cell of ``grid`` to ``point``."""
     cells, values = _sources(grid, point)
     out = np.empty(grid.shape)
-    _dijkstra(grid.blocked, grid.resolution_m, cells[:, 0], cells[:, 1], values, _DR, _DC, out)
+    n = grid.blocked.size
+    # A path visits a cell at most once and a step is at most a diagonal (< 2 cells), so no
+    # label passes the sources' largest by 2 n cells in pass 1, nor by 4 n after pass 2.
+    work = _SCRATCH.get(n, int(values.max() / grid.resolution_m) + 4 * n + 8)
+    _dijkstra(
+        grid.blocked, grid.resolution_m, cells[:, 0], cells[:, 1], values, _DR, _DC, out, work
+    )
     return out
 
 
