@@ -205,6 +205,9 @@ class DQNConfig:
     # > 0: this share of training episodes is flown by the planner that sees the map
     # (quaddqn.planner), its transitions stored like any other: demonstrations for the replay
     demo_share: float = 0.0
+    # the zones (as in --zone, comma-separated: "fields:slalom,D") whose episodes may be
+    # demonstrations, demo_share of each; empty: every zone of the run
+    demo_zones: str = ""
     n_step: int = 3  # n-step returns (1: the paper's one-step target; 3 learns faster here)
     huber: bool = True  # Huber (smooth L1) loss; false: mean squared error
     max_grad_norm: float = 10.0  # gradient clipping by global norm; <= 0: off

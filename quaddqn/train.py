@@ -151,6 +151,7 @@ class Trainer:
 
             self.planner = PlannerPolicy(cfg.env, context="dqn.demo_share")
             self.planner.bind(self.env.sim)
+        self.demo_zone = self._demo_zones(cfg.dqn.demo_zones)
 
     # ------------------------------------------------------------ setup
     def _init_from(self, path: Path) -> None:
@@ -184,10 +185,26 @@ class Trainer:
         self.memory.start(self.obs["depth"], self.obs["goal"])
         self._draw_demos(np.arange(self.config.run.num_envs))
 
+    def _demo_zones(self, names: str) -> np.ndarray:
+        """Which of the run's zones (``sim.zone_names``) may have demonstrations."""
+        zones = self.env.sim.zone_names
+        if not names.strip():
+            return np.ones(len(zones), dtype=bool)
+        wanted = [name.strip() for name in names.split(",")]
+        for name in wanted:
+            if name not in zones:
+                raise QuaddqnError(
+                    f"dqn: demo_zones: {name!r} is not a zone of this run "
+                    f"(its zones: {', '.join(dict.fromkeys(zones))})"
+                )
+        return np.array([zone in wanted for zone in zones], dtype=bool)
+
     def _draw_demos(self, envs: np.ndarray) -> None:
-        """Whether the planner flies the episodes drones ``envs`` start now (dqn.demo_share)."""
+        """Whether the planner flies the episodes drones ``envs`` start now: a share
+        ``dqn.demo_share`` of those in ``dqn.demo_zones``."""
         if self.planner is not None:
-            self.demo[envs] = self.demo_rng.random(len(envs)) < self.config.dqn.demo_share
+            drawn = self.demo_rng.random(len(envs)) < self.config.dqn.demo_share
+            self.demo[envs] = drawn & self.demo_zone[self.env.sim.zone_of[envs]]
 
     # ------------------------------------------------------------ the loop
     def epsilon(self) -> float:

@@ -85,3 +85,22 @@ def test_demo_share_is_validated_and_needs_yaw_rate_actions():
     config = replace(config, env=NavConfig(zone="B", action_set="roll3"))
     with pytest.raises(QuaddqnError, match=r"action_set: the planner \(dqn.demo_share\)"):
         Trainer(config, Path("/nonexistent/never-made"), seed=0)
+
+
+def test_demo_zones_keep_demonstrations_to_the_zones_named(tmp_path):
+    config = tiny_config(400, zone="A,B")
+    config = replace(config, dqn=replace(config.dqn, demo_share=0.9, demo_zones="B"))
+    trainer = Trainer(config, tmp_path / "run", seed=4)
+    trainer.start()
+    trainer.run(progress=False)
+    rows = _rows(tmp_path / "run" / "metrics.csv")
+    demos = [r for r in rows if r["demo"] == "1"]
+    assert demos and all(r["zone"] == "B" for r in demos)
+    assert any(r["zone"] == "A" for r in rows)
+
+
+def test_demo_zones_must_name_zones_of_the_run():
+    config = tiny_config(40, zone="A,B")
+    config = replace(config, dqn=replace(config.dqn, demo_share=0.5, demo_zones="B,D"))
+    with pytest.raises(QuaddqnError, match=r"dqn: demo_zones: 'D' is not a zone of this run"):
+        Trainer(config, Path("/nonexistent/never-made"), seed=0)
