@@ -315,7 +315,16 @@ def run_sweep(
         path = str(out / TUNE_NAME)
         started = time.perf_counter()
         if resume and tune.Tuner.can_restore(path):
-            tuner = tune.Tuner.restore(path, trainable, resume_unfinished=True, resume_errored=True)
+            # Tune warns, one line each, of every trial that has not started yet: not news.
+            quiet = logging.getLogger("ray.tune.analysis.experiment_analysis")
+            level = quiet.level
+            quiet.setLevel(logging.ERROR)
+            try:
+                tuner = tune.Tuner.restore(
+                    path, trainable, resume_unfinished=True, resume_errored=True
+                )
+            finally:
+                quiet.setLevel(level)
         else:
             tuner = tune.Tuner(
                 trainable,

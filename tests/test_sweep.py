@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -105,15 +106,25 @@ def killed_sweep(tmp_path_factory):
         process.wait()
     killed = {"first_done": (first / "trial.json").exists(),
               "second_started": (out / "runs" / "base-seed1").exists()}  # fmt: skip
-    result = CliRunner().invoke(main, ["sweep", str(sweep), "--out", str(out), "--resume"])
+    # what Tune logs on restore about the trials (one warning each for those not started)
+    tune_log = logging.getLogger("ray.tune.analysis.experiment_analysis")
+    records: list[logging.LogRecord] = []
+    handler = logging.Handler(logging.WARNING)
+    handler.emit = records.append
+    tune_log.addHandler(handler)
+    try:
+        result = CliRunner().invoke(main, ["sweep", str(sweep), "--out", str(out), "--resume"])
+    finally:
+        tune_log.removeHandler(handler)
     return {"folder": folder, "config": config, "sweep": sweep, "out": out, "killed": killed,
-            "result": result}  # fmt: skip
+            "result": result, "tune_warnings": [r.getMessage() for r in records]}  # fmt: skip
 
 
 def test_a_killed_sweep_resumes_and_completes(killed_sweep):
     assert killed_sweep["killed"] == {"first_done": False, "second_started": False}
     result = killed_sweep["result"]
     assert result.exit_code == 0, result.output
+    assert killed_sweep["tune_warnings"] == []  # trials not started yet are not news
     out = killed_sweep["out"]
     first = out / "runs" / "base-seed0"
     assert "resuming" in (first / "sweep.log").read_text()  # from its checkpoint, not afresh
