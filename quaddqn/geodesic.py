@@ -11,8 +11,8 @@ bucket queue, see :func:`_settle`) on the 8-connected grid (steps of one cell or
 diagonal only where both cells beside it are free), over free cells first; cells it cannot reach
 that way (blocked ones, enclosed pockets) then take the distance to the nearest reached cell plus
 that cell's value, so a field has no infinities and a drone grazing an obstacle still reads a
-sensible distance. The kernel has a
-plain-Python reference (:func:`distance_field_reference`, ``heapq``) that the tests hold it to.
+sensible distance. The kernel has a plain-Python reference (:func:`distance_field_reference`,
+``heapq``) that the tests hold it to.
 
 :func:`reachable` answers the feasibility question of a generated layout: is there a path of
 free cells from one point to another (4-connected breadth-first search)?
@@ -213,10 +213,11 @@ def _settle(cells, keys, count, out, skip, corners, res, dr, dc, head, nxt, ecel
     final, in whatever order they are popped, and each cell's distance is the same least sum a
     heap would give. ``head`` (every bucket a label can reach, see :func:`distance_field`)
     comes in all -1 and is left so, every bucket drained; ``nxt``/``ecell``/``ekey`` hold
-    ``count`` plus 8 entries a cell."""
+    ``count`` plus 8 entries a cell (a label falls at most once a neighbour). Returns False,
+    the field unfinished, if the entries ran out all the same."""
     h, w = out.shape
     diag = res * math.sqrt(2.0)
-    nb = head.shape[0]
+    nb, capacity = head.shape[0], nxt.shape[0]
     size, top = 0, 0
     for k in range(count):
         b = min(int(keys[k] / res), nb - 1)
@@ -243,12 +244,15 @@ def _settle(cells, keys, count, out, skip, corners, res, dr, dc, head, nxt, ecel
                 continue
             nd = d + (res if m < 4 else diag)
             if nd < out[rr, cc]:
+                if size == capacity:
+                    return False
                 out[rr, cc] = nd
                 nbk = min(max(int(nd / res), b), nb - 1)
                 ecell[size], ekey[size], nxt[size] = rr * w + cc, nd, head[nbk]
                 head[nbk] = size
                 size += 1
                 top = max(top, nbk)
+    return True
 
 
 @njit(cache=True)
@@ -264,7 +268,8 @@ def _dijkstra(blocked, res, src_rows, src_cols, src_values, dr, dc, out, work):
             out[r, c] = src_values[k]
             cells[count], keys[count] = r * w + c, src_values[k]
             count += 1
-    _settle(cells, keys, count, out, blocked, True, res, dr, dc, head, nxt, ecell, ekey)
+    if not _settle(cells, keys, count, out, blocked, True, res, dr, dc, head, nxt, ecell, ekey):
+        return False
     # Pass 2: what pass 1 did not reach, from every reached cell, through anything.
     # Its sources are the reached cells beside an unreached one, found from the unreached
     # side (the fewer cells).
@@ -283,7 +288,7 @@ def _dijkstra(blocked, res, src_rows, src_cols, src_values, dr, dc, out, work):
             if source[r, c]:
                 cells[count], keys[count] = r * w + c, out[r, c]
                 count += 1
-    _settle(cells, keys, count, out, reached, False, res, dr, dc, head, nxt, ecell, ekey)
+    return _settle(cells, keys, count, out, reached, False, res, dr, dc, head, nxt, ecell, ekey)
 
 
 class _Scratch(threading.local):
@@ -322,9 +327,11 @@ def distance_field(grid: Grid, point: np.ndarray) -> np.ndarray:
     # A path visits a cell at most once and a step is at most a diagonal (< 2 cells), so no
     # label passes the sources' largest by 2 n cells in pass 1, nor by 4 n after pass 2.
     work = _SCRATCH.get(n, int(values.max() / grid.resolution_m) + 4 * n + 8)
-    _dijkstra(
+    if not _dijkstra(
         grid.blocked, grid.resolution_m, cells[:, 0], cells[:, 1], values, _DR, _DC, out, work
-    )
+    ):
+        _SCRATCH.cells = _SCRATCH.buckets = -1  # its buckets were left undrained: fresh ones
+        raise RuntimeError(f"distance field: the search outgrew its {len(work[1])} entries")
     return out
 
 

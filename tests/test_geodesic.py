@@ -149,3 +149,17 @@ def test_occupancy_is_the_cell_by_cell_reference(seed, res, inflate):
     fast = geodesic.occupancy(scene, 1.5, res, inflate)
     slow = geodesic.occupancy_reference(scene, 1.5, res, inflate)
     np.testing.assert_array_equal(fast.blocked, slow.blocked)
+
+
+def test_a_search_that_outgrows_its_entries_stops_short_of_writing_past_them():
+    grid = _grid(np.zeros((6, 6), dtype=bool))
+    cells, values = geodesic._sources(grid, np.array([0.7, 0.7, 1.0]))
+    few = 12  # room for the 9 sources and 3 relaxations: the search needs more
+    work = (np.full(200, -1, dtype=np.int64), np.empty(few, dtype=np.int64),
+            np.empty(few, dtype=np.int64), np.empty(few), np.empty(45, dtype=np.int64),
+            np.empty(45))  # fmt: skip
+    out = np.empty(grid.shape)
+    args = (grid.blocked, grid.resolution_m, cells[:, 0], cells[:, 1], values)
+    assert not geodesic._dijkstra(*args, geodesic._DR, geodesic._DC, out, work)
+    full = geodesic.distance_field(grid, np.array([0.7, 0.7, 1.0]))  # its own scratch: whole
+    assert np.isfinite(full).all()
