@@ -79,12 +79,11 @@ def frozen_arena(zone_name: str, layouts: int, directory: Path) -> tuple[str, st
     """An arena file holding ``layouts`` layouts of ``fields`` zone ``zone_name`` frozen (seeds
     0, 1, ...), one fixed zone each; its path and the zone list that flies all of them."""
     zone = arenas.load("fields").zone(zone_name)
-    document: dict = {}
-    for seed in range(layouts):
-        frozen = arenas.freeze(zone, seed)
-        one = arenas.zone_document(f"frozen-{zone_name}", frozen)
-        table = one.pop("zones")[zone_name]
-        document = {**one, "zones": {**document.get("zones", {}), f"{zone_name}{seed}": table}}
+    docs = [
+        arenas.zone_document(f"frozen-{zone_name}", arenas.freeze(zone, s)) for s in range(layouts)
+    ]
+    zones = {f"{zone_name}{s}": doc["zones"][zone_name] for s, doc in enumerate(docs)}
+    document = {**docs[0], "zones": zones}
     path = directory / f"frozen-{zone_name}.toml"
     path.write_text(tomli_w.dumps(document))
     return str(path), ",".join(document["zones"])

@@ -205,8 +205,8 @@ class DQNConfig:
     # > 0: this share of training episodes is flown by the planner that sees the map
     # (quaddqn.planner), its transitions stored like any other: demonstrations for the replay
     demo_share: float = 0.0
-    # the zones (as in --zone, comma-separated: "fields:slalom,D") whose episodes may be
-    # demonstrations, demo_share of each; empty: every zone of the run
+    # the zones whose episodes may be demonstrations, demo_share of each, comma-separated as the
+    # run names them (metrics.csv's zone column: "fields:slalom,D"); empty: every zone
     demo_zones: str = ""
     n_step: int = 3  # n-step returns (1: the paper's one-step target; 3 learns faster here)
     huber: bool = True  # Huber (smooth L1) loss; false: mean squared error
