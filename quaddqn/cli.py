@@ -667,6 +667,34 @@ def arena_show(name: str, zone: str | None, seed: int | None, out: Path) -> None
     click.echo(f"wrote {out}")
 
 
+@arena.command(name="stats")
+@click.argument("name")
+@click.option("--zone", "zone", default="all", show_default=True, help="Zones: D, A,B or all.")
+@click.option(
+    "--layouts",
+    type=click.IntRange(min=1),
+    default=50,
+    show_default=True,
+    help="Layouts a zone: the episodes reset with seeds SEED, SEED+1, ...",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="The first layout's seed.")
+def arena_stats(name: str, zone: str, layouts: int, seed: int) -> None:
+    """How crowded the zones of arena NAME are: obstacles, obstacles per 100 m² of ground, the
+    share of ground they block at flight altitude and the fastest mover (mean, and least-most
+    over the layouts)."""
+    from quaddqn import arena as arenas
+    from quaddqn.density import TABLE_HEADER, table_row, zone_density
+
+    loaded = arenas.load(name)
+    names = loaded.zone_names(zone)
+    click.echo(
+        f"{loaded.name}: {layouts} layout{'s' if layouts > 1 else ''} a zone from seed {seed}"
+    )
+    click.echo(TABLE_HEADER)
+    for zone_name in names:
+        click.echo(table_row(zone_density(loaded.zone(zone_name), layouts, seed)))
+
+
 @arena.command(name="generate")
 @click.argument("name")
 @click.option("--zone", "zone", default=None, help="Zone to draw (default: the default zone).")

@@ -18,12 +18,13 @@ same seed gives the same layout. Families (``family = ...``):
 
 Every family: obstacles stand from the floor to ``height_m``; none comes within ``keep_clear_m``
 of the start or the goal; a fraction ``moving`` of them sways along a random horizontal axis
-(``amplitude_m``, ``period_s``). A layout is kept only if a route of free cells at least
-``clearance_m`` wide joins the start, the checkpoints and the goal (by default twice the
-quadcopter's 0.5 m diameter; checked on an occupancy grid, with movers over their whole sweep);
-otherwise it is redrawn, at most ``tries`` times, and then loading or the episode fails with one
-line naming the file and the zone's ``generate`` table. Ranges are ``[low, high]``, drawn
-uniformly (counts as integers, both ends included).
+(``amplitude_m``, ``period_s``; by default at most 1.18 m/s at the middle of a sweep, no faster
+than Wobbles zone D's swaying pillar, 1.26 m/s). A layout is kept only if a route of free cells
+at least ``clearance_m`` wide joins the start, the checkpoints and the goal (by default twice
+the quadcopter's 0.5 m diameter; checked on an occupancy grid, with movers over their whole
+sweep); otherwise it is redrawn, at most ``tries`` times, and then loading or the episode fails
+with one line naming the file and the zone's ``generate`` table. Ranges are ``[low, high]``,
+drawn uniformly (counts as integers, both ends included).
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ class Generator:
     height_m: float = 4.0
     moving: float = 0.0
     amplitude_m: tuple[float, float] = (0.5, 1.5)
-    period_s: tuple[float, float] = (4.0, 10.0)
+    period_s: tuple[float, float] = (8.0, 12.0)  # peak speed 2 pi A / T: at most 1.18 m/s
     keep_clear_m: float = 2.0
     clearance_m: float = 2 * DRONE_DIAMETER_M
     tries: int = 50
@@ -141,7 +142,7 @@ def parse(reader, zone_bounds: np.ndarray) -> Generator:
         height_m=height,
         moving=moving,
         amplitude_m=span("amplitude_m", (0.5, 1.5)),
-        period_s=span("period_s", (4.0, 10.0), strict=True),
+        period_s=span("period_s", (8.0, 12.0), strict=True),
         keep_clear_m=reader.number("keep_clear_m", 2.0, minimum=0.0),
         clearance_m=reader.number("clearance_m", 2 * DRONE_DIAMETER_M, minimum=0.0, strict=True),
         tries=int(tries),
