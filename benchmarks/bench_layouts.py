@@ -155,12 +155,14 @@ def main() -> None:
         f"{result['cpu']}, one thread; Wobbles zone D: {reference['steps_per_cpu_s']:.0f} steps"
         " per CPU s under random actions"
     )
+    zones = list(arenas.load("fields").zones)
+    width = max(len(name) for name in zones) + 1
     print(
-        "zone      draw ms  fields ms  share  step ms (frozen)  reset ms (frozen)  steps/ep"
-        f"  steps/cpu-s (frozen)  vs frozen  at {args.episode_steps:g} steps  vs D"
+        f"{'zone':{width}s}  draw ms  fields ms  share  step ms (frozen)  reset ms (frozen)"
+        f"  steps/ep  steps/cpu-s (frozen)  vs frozen  at {args.episode_steps:g} steps  vs D"
     )
     scratch = tempfile.TemporaryDirectory()
-    for zone_name in arenas.load("fields").zones:
+    for zone_name in zones:
         costs = layout_costs(zone_name, args.layouts)
         own = step_rate("fields", zone_name, args.seconds)
         frozen = step_rate(*frozen_arena(zone_name, args.frozen, Path(scratch.name)), args.seconds)
@@ -174,7 +176,7 @@ def main() -> None:
             "vs_frozen_at_episode_steps": at_length, "vs_wobbles_D": vs_d,
         }  # fmt: skip
         print(
-            f"{zone_name:9s} {costs['draw_ms']:7.2f} {costs['fields_ms']:10.2f}"
+            f"{zone_name:{width}s} {costs['draw_ms']:8.2f} {costs['fields_ms']:10.2f}"
             f" {100 * share:5.1f}% {own['step_ms']:8.3f} ({frozen['step_ms']:.3f})"
             f" {own['reset_ms']:9.2f}"
             f" ({frozen['reset_ms']:.2f}) {own['steps_per_episode']:9.1f}"
