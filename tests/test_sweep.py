@@ -226,3 +226,24 @@ def test_the_experiment_sweeps_are_valid(tmp_path):
         assert sweep.trials, name
     ablations = load(root / "ablations.toml", out=tmp_path)
     assert len(ablations.trials) == 18  # 6 variants x 3 seeds
+
+
+def test_finished_trials_carried_without_checkpoints_are_not_trained_again(killed_sweep, tmp_path):
+    """A finished trial is its ``trial.json``: trial folders copied to another machine without
+    their checkpoints (what a results folder in git holds) make a new sweep there run none of
+    them again, and its summary is the first machine's."""
+    out, sweep = killed_sweep["out"], killed_sweep["sweep"]
+    carried = tmp_path / "out"
+    for trial in (out / "runs").iterdir():
+        for path in trial.rglob("*"):
+            if path.is_file() and path.suffix != ".pt":
+                target = carried / "runs" / trial.name / path.relative_to(trial)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                target.write_bytes(path.read_bytes())
+    logs = {p: p.read_text() for p in carried.rglob("sweep.log")}
+    result = CliRunner().invoke(main, ["sweep", str(sweep), "--out", str(carried)])
+    assert result.exit_code == 0, result.output
+    assert "(0 to run)" in result.output
+    assert {p: p.read_text() for p in carried.rglob("sweep.log")} == logs  # nothing trained
+    assert not list(carried.rglob("*.pt"))
+    assert (carried / "summary.md").read_text() == (out / "summary.md").read_text()
