@@ -238,7 +238,8 @@ def train(
     "--max-concurrent",
     type=click.IntRange(min=1),
     default=None,
-    help="Trials at once (default: as many as the CPUs hold, one CPU a trial).",
+    help="Trials at once (default: as many as the CPUs hold, one CPU a trial); a --resume "
+    "may change it, but on a cluster (--address) the sweep keeps the one it started with.",
 )
 @click.option("--resume", is_flag=True, help="Continue the interrupted sweep in its folder.")
 @click.option(

@@ -330,7 +330,10 @@ def run_sweep(
                 trainable,
                 param_space={"trial": tune.grid_search(sweep.trials)},
                 tune_config=tune.TuneConfig(
-                    max_concurrent_trials=max_concurrent,
+                    # On a local Ray its CPUs bound the trials at once, so a --resume can
+                    # change how many; Tune's own limit, which its restore keeps, only on a
+                    # cluster.
+                    max_concurrent_trials=max_concurrent if address is not None else None,
                     trial_name_creator=_trial_name,
                     trial_dirname_creator=_trial_name,
                 ),

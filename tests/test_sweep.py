@@ -61,6 +61,14 @@ def deterministic(path: Path) -> list[dict]:
     return [{k: v for k, v in row.items() if k not in CLOCK_COLUMNS} for row in rows]
 
 
+def log_time(path: Path, text: str) -> str:
+    """The time stamp of the first line of a trial's ``sweep.log`` that holds ``text``."""
+    for line in path.read_text().splitlines():
+        if text in line:
+            return line[:19]
+    raise AssertionError(f"{path}: no line with {text!r}")
+
+
 def reference(folder: Path, config: Path, seed: int) -> Path:
     """``quaddqn train`` of ``config`` with ``seed``: its run folder."""
     run_dir = folder / f"train-seed{seed}"
@@ -81,8 +89,9 @@ def assert_like_train(trial_dir: Path, train_dir: Path) -> None:
 @pytest.fixture(scope="module")
 def killed_sweep(tmp_path_factory):
     """A 2-trial sweep on a local Ray, one trial at a time, killed (SIGKILL, the sweep and its
-    Ray) once the first trial has written a checkpoint, then continued with ``--resume``: the
-    first trial resumes from its checkpoint, the second runs from scratch, uninterrupted."""
+    Ray) once the first trial has written a checkpoint, then continued with ``--resume`` two at
+    a time: the first trial resumes from its checkpoint, the second runs from scratch,
+    uninterrupted."""
     pytest.importorskip("ray.tune")
     folder = tmp_path_factory.mktemp("sweep")
     config = write_config(folder, steps=300, checkpoint_interval=50)
@@ -113,7 +122,9 @@ def killed_sweep(tmp_path_factory):
     handler.emit = records.append
     tune_log.addHandler(handler)
     try:
-        result = CliRunner().invoke(main, ["sweep", str(sweep), "--out", str(out), "--resume"])
+        result = CliRunner().invoke(
+            main, ["sweep", str(sweep), "--out", str(out), "--resume", "--max-concurrent", "2"]
+        )
     finally:
         tune_log.removeHandler(handler)
     return {"folder": folder, "config": config, "sweep": sweep, "out": out, "killed": killed,
@@ -128,6 +139,10 @@ def test_a_killed_sweep_resumes_and_completes(killed_sweep):
     out = killed_sweep["out"]
     first = out / "runs" / "base-seed0"
     assert "resuming" in (first / "sweep.log").read_text()  # from its checkpoint, not afresh
+    # the sweep started one at a time; resumed with --max-concurrent 2, the second trial
+    # starts before the first has finished
+    first_done = log_time(first / "sweep.log", "finished:")
+    assert log_time(out / "runs" / "base-seed1" / "sweep.log", "") <= first_done
     for seed in (0, 1):
         trial = out / "runs" / f"base-seed{seed}"
         for name in ("best.pt", "latest.pt", "eval_A.json", "trial.json"):
