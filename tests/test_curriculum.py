@@ -71,6 +71,7 @@ def test_the_generality_curriculum_keeps_the_rooms_family_out():
     trained = {label for p in general.phases for label, _ in resolve_zones("wobbles", p.zone)}
     assert "fields:rooms" not in trained and {"fields:pillars", "D", "blocks:goals"} <= trained
     assert general.phases[2].env == {"augment_mirror": True}
+    assert general.env == {**_wobbles("D").env, "hfov_deg": 120.0}  # a wider camera throughout
 
 
 def test_a_copy_of_a_built_in_arena_has_no_built_in_curriculum(tmp_path):
