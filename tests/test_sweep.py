@@ -7,6 +7,7 @@ import csv
 import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -249,12 +250,7 @@ def test_finished_trials_carried_without_checkpoints_are_not_trained_again(kille
     them again, and its summary is the first machine's."""
     out, sweep = killed_sweep["out"], killed_sweep["sweep"]
     carried = tmp_path / "out"
-    for trial in (out / "runs").iterdir():
-        for path in trial.rglob("*"):
-            if path.is_file() and path.suffix != ".pt":
-                target = carried / "runs" / trial.name / path.relative_to(trial)
-                target.parent.mkdir(parents=True, exist_ok=True)
-                target.write_bytes(path.read_bytes())
+    shutil.copytree(out / "runs", carried / "runs", ignore=shutil.ignore_patterns("*.pt"))
     logs = {p: p.read_text() for p in carried.rglob("sweep.log")}
     result = CliRunner().invoke(main, ["sweep", str(sweep), "--out", str(carried)])
     assert result.exit_code == 0, result.output
