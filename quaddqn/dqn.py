@@ -178,6 +178,17 @@ def double_dqn_targets(
     return reward.float() + gamma_n * not_done * bootstrap
 
 
+def large_margin_loss(
+    q_all: torch.Tensor, action: torch.Tensor, demo: torch.Tensor, margin: float
+) -> torch.Tensor:
+    """DQfD's supervised loss, the mean over the demonstration rows (``demo`` 1) of
+    ``max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E)``: zero once the demonstrator's action
+    ``a_E`` scores ``margin`` above every other."""
+    margins = torch.full_like(q_all, margin).scatter(1, action[:, None], 0.0)
+    shortfall = (q_all + margins).max(dim=1).values - q_all.gather(1, action[:, None]).squeeze(1)
+    return (shortfall * demo).sum() / demo.sum().clamp(min=1.0)
+
+
 @dataclass(frozen=True)
 class DQNConfig:
     """Every hyperparameter of the learner; intervals are counted in env steps (all drones).
@@ -208,6 +219,11 @@ class DQNConfig:
     # the zones whose episodes may be demonstrations, demo_share of each, comma-separated as the
     # run names them (metrics.csv's zone column: "fields:slalom,D"); empty: every zone
     demo_zones: str = ""
+    # > 0: a large-margin loss on the demonstrations' steps (DQfD, Hester et al. 2018): the
+    # demonstrator's action must score this much above every other, or the shortfall is
+    # added to the loss, weighted by demo_weight and averaged over the batch's demo steps
+    demo_margin: float = 0.0
+    demo_weight: float = 1.0
     n_step: int = 3  # n-step returns (1: the paper's one-step target; 3 learns faster here)
     huber: bool = True  # Huber (smooth L1) loss; false: mean squared error
     max_grad_norm: float = 10.0  # gradient clipping by global norm; <= 0: off
@@ -257,6 +273,8 @@ class DQNConfig:
                     "in [0, 1]",
                 ),
                 (0.0 <= self.demo_share < 1.0, "demo_share", "in [0, 1)"),
+                (self.demo_margin >= 0, "demo_margin", ">= 0"),
+                (self.demo_weight >= 0, "demo_weight", ">= 0"),
                 (self.n_step >= 1, "n_step", ">= 1"),
                 (self.hidden >= 1, "hidden", ">= 1"),
                 (self.precision in ("auto", "fp32", "bf16"), "precision", "auto, fp32 or bf16"),
@@ -423,7 +441,8 @@ class DQNLearner:
 
         ``batch`` holds ``depth``, ``next_depth`` ``(B, k, H, W)`` uint8; ``goal``, ``next_goal``
         ``(B, g)``; ``action`` ``(B,)`` int; ``reward`` (n-step return), ``terminated``,
-        ``discount`` (``gamma^n``) ``(B,)``.
+        ``discount`` (``gamma^n``) ``(B,)``; and, for ``demo_margin``, ``demo`` ``(B,)`` (1: a
+        demonstrator's step), whose :func:`large_margin_loss` joins the TD loss.
         """
         cfg = self.config
         depth, goal = self._tensors(batch["depth"], batch.get("goal"))
@@ -444,8 +463,16 @@ class DQNLearner:
                 gamma_n,
                 cfg.double,
             )  # (B,)
-            q = online(depth, goal).float().gather(1, action[:, None]).squeeze(1)  # (B,)
-        loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
+            q_all = online(depth, goal).float()  # (B, A)
+        q = q_all.gather(1, action[:, None]).squeeze(1)  # (B,)
+        td_loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
+        loss = td_loss
+        if cfg.demo_margin > 0 and "demo" in batch:
+            demo = torch.as_tensor(batch["demo"], device=self.device).float()
+            if bool(demo.any()):
+                loss = td_loss + cfg.demo_weight * large_margin_loss(
+                    q_all, action, demo, cfg.demo_margin
+                )
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self._online_bf16 is not None:
@@ -464,7 +491,7 @@ class DQNLearner:
             if self._average_bf16 is not None:
                 self._average_bf16.master_changed()
         self.updates += 1
-        return {"td_loss": float(loss.detach()), "q_values": float(q.detach().mean())}
+        return {"td_loss": float(td_loss.detach()), "q_values": float(q.detach().mean())}
 
     @torch.no_grad()
     def sync_target(self, tau: float | None = None) -> None:

@@ -29,8 +29,8 @@ import numpy as np
 
 logger = logging.getLogger(__name__)
 
-#: Bits of a slot's flags.
-START, FINAL, HAS_ACTION, TERMINATED, TRUNCATED = 1, 2, 4, 8, 16
+#: Bits of a slot's flags (DEMO: the planner, not the agent, chose the slot's action).
+START, FINAL, HAS_ACTION, TERMINATED, TRUNCATED, DEMO = 1, 2, 4, 8, 16, 32
 _DONE = TERMINATED | TRUNCATED
 #: Draws of candidates before :meth:`ReplayMemory.sample` gives up finding complete transitions.
 _MAX_SAMPLE_ROUNDS = 64
@@ -158,12 +158,14 @@ class ReplayMemory:
         next_depth: np.ndarray,
         next_goal: np.ndarray | None,
         envs=None,
+        demo: np.ndarray | None = None,
     ) -> None:
         """Record one step of each of ``envs`` (default: all), each ``(M,)`` or ``(M, ...)``.
 
         ``next_depth``/``next_goal`` is the observation the step led to; where the step ended the
         episode (``terminated`` or ``truncated``) it must be the true final observation, not the
-        next episode's first one, which the caller then records with :meth:`start`.
+        next episode's first one, which the caller then records with :meth:`start`. ``demo``
+        ``(M,)`` bool marks the steps whose action a demonstrator chose (sampled as ``demo``).
         """
         envs = self._envs(envs)
         if not self.pending[envs].all():
@@ -176,8 +178,12 @@ class ReplayMemory:
         slot = (self.written[envs] - 1) % self.slots
         self.actions[envs, slot] = action
         self.rewards[envs, slot] = np.asarray(reward, dtype=np.float32).reshape(len(envs))
+        demo = np.zeros(len(envs), bool) if demo is None else np.asarray(demo, bool)
         step_flags = (
-            HAS_ACTION | np.where(terminated, TERMINATED, 0) | np.where(truncated, TRUNCATED, 0)
+            HAS_ACTION
+            | np.where(terminated, TERMINATED, 0)
+            | np.where(truncated, TRUNCATED, 0)
+            | np.where(demo.reshape(len(envs)), DEMO, 0)
         )
         self.flags[envs, slot] |= step_flags.astype(np.uint8)
         done = terminated | truncated
@@ -237,8 +243,9 @@ class ReplayMemory:
         Returns ``depth``, ``next_depth`` ``(B, k, H, W)`` uint8; ``goal``, ``next_goal``
         ``(B, goal_dim)`` float32; ``action`` ``(B,)`` int64; ``reward`` ``(B,)`` float32 (the
         n-step return); ``terminated`` ``(B,)`` float32 (1 only for a true termination within
-        the n steps); ``discount`` ``(B,)`` float32, ``gamma^m`` for the m steps taken.
-        Raises ``ValueError`` if the memory holds no complete transition.
+        the n steps); ``discount`` ``(B,)`` float32, ``gamma^m`` for the m steps taken;
+        ``demo`` ``(B,)`` float32, 1 where a demonstrator chose the action. Raises
+        ``ValueError`` if the memory holds no complete transition.
         """
         oldest = np.maximum(self.written - self.slots, 0)
         sizes = self.written - oldest
@@ -278,6 +285,7 @@ class ReplayMemory:
             "next_goal": self.goals[env, s_next],
             "terminated": terminated.astype(np.float32),
             "discount": (self.gamma**steps).astype(np.float32),
+            "demo": ((self.flags[env, s] & DEMO) > 0).astype(np.float32),
         }
 
     # ------------------------------------------------------------------ resume

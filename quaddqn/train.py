@@ -240,7 +240,13 @@ class Trainer:
             for key in real_next:
                 real_next[key][done] = info["final_obs"][key][done]
         self.memory.add(
-            actions, reward, terminated, truncated, real_next["depth"], real_next["goal"]
+            actions,
+            reward,
+            terminated,
+            truncated,
+            real_next["depth"],
+            real_next["goal"],
+            demo=self.demo,
         )
         if done.any():
             envs = np.flatnonzero(done)

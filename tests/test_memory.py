@@ -276,6 +276,21 @@ def test_interleaved_envs_match_what_they_fed(n_envs, k, n_step, capacity, next_
         assert len(rows) < len(envs.steps)  # the wrap really dropped transitions
 
 
+def test_demonstrators_steps_are_sampled_as_demo():
+    memory = _memory(frame_stack=2, n_step=3)
+    stack = np.repeat(_frame(0, 0, 0)[None], 2, axis=0)
+    memory.start(stack[None], np.zeros((1, 3)))
+    for i in range(12):  # steps 4-7 flown by a demonstrator
+        stack = np.concatenate([stack[1:], _frame(0, 0, i + 1)[None]])
+        demo = np.array([4 <= i < 8])
+        memory.add([0], [1.0], [i == 11], [False], stack[None], np.zeros((1, 3)), demo=demo)
+    rows = _by_key(memory)
+    # a row's newest frame is the step its action was taken at
+    assert {key[2]: float(row["demo"]) for key, row in rows.items()} == {
+        t: float(4 <= t < 8) for t in range(12)
+    }
+
+
 def test_sample_shapes_and_dtypes():
     memory = _memory(n_envs=2, frame_stack=3)
     envs = _FakeEnvs(memory, seed=0, next_step=False)
