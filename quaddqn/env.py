@@ -328,6 +328,9 @@ class NavSimulator:
         )
         self.episodes_started = 0
         self.rngs = [np.random.default_rng(i) for i in range(n)]
+        #: The chance of each of :attr:`zones` at a reset (None: each alike, one draw of
+        #: ``integers``); the trainer sets it with ``[run] focus_failures``.
+        self.zone_weights: np.ndarray | None = None
         # What a step leaves behind (stepping.StepBuffers), the goal vectors of the drones'
         # current states, and the depth frame buffer.
         self.last = stepping.StepBuffers(n)
@@ -344,7 +347,12 @@ class NavSimulator:
 
     def _reset_drone(self, i: int) -> None:
         rng = self.rngs[i]
-        z = int(rng.integers(len(self.zones))) if len(self.zones) > 1 else 0
+        if len(self.zones) == 1:
+            z = 0
+        elif self.zone_weights is None:
+            z = int(rng.integers(len(self.zones)))
+        else:
+            z = int(rng.choice(len(self.zones), p=self.zone_weights))
         episode = arenas.sample_episode(self.zones[z], rng)
         self.zone_of[i] = z
         self.batch.set_world(i, episode.scene)
@@ -579,6 +587,7 @@ class NavSimulator:
             ],
             "rngs": [numpy_rng_state(g) for g in self.rngs],
             "episodes_started": self.episodes_started,
+            **({} if self.zone_weights is None else {"zone_weights": self.zone_weights.copy()}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -598,6 +607,10 @@ class NavSimulator:
         for g, rng_state in zip(self.rngs, state["rngs"], strict=True):
             set_numpy_rng_state(g, rng_state)
         self.episodes_started = int(state["episodes_started"])
+        weights = state.get("zone_weights")
+        if weights is not None and len(weights) != len(self.zones):
+            raise ValueError(f"zone_weights: {len(weights)} for {len(self.zones)} zones")
+        self.zone_weights = None if weights is None else np.asarray(weights, dtype=np.float64)
         self._goal_vectors(slice(None))
 
     # ------------------------------------------------------------ observation

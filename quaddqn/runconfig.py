@@ -39,6 +39,10 @@ class RunConfig:
     stop_success: float = 0.0
     stop_check: float = 0.0
     best_window: int = 50
+    # > 0, with several zones: after each validation, this share of the training episodes
+    # goes to the zones in proportion to their validation failure rate (the rest keeps the
+    # zones' listed shares); 0: every zone keeps its listed share all run
+    focus_failures: float = 0.0
     device: str = "cpu"
     threads: int = 0  # torch and Numba threads; 0: every core this process may use (the env
     # and the learner take turns, so each uses them all while the other waits)
@@ -75,6 +79,12 @@ class RunConfig:
                     "0 without validation (it stops on a validated network: validate_every > 0)",
                 ),
                 (0.0 <= self.stop_check <= 1.0, "stop_check", "in [0, 1] (0: stop_success)"),
+                (0.0 <= self.focus_failures <= 1.0, "focus_failures", "in [0, 1] (0: off)"),
+                (
+                    self.focus_failures == 0.0 or self.validate_every > 0,
+                    "focus_failures",
+                    "0 without validation (it follows the validations: validate_every > 0)",
+                ),
                 (self.threads >= 0, "threads", ">= 0 (0: every usable core)"),
             ],
         )

@@ -493,6 +493,17 @@ class Trainer:
         )
         if out is not None:
             out.validation(self.global_step, summary)
+        focus = self.config.run.focus_failures
+        if focus > 0 and "by_zone" in summary:
+            sim = self.env.sim
+            sim.zone_weights = failure_shares(sim.zone_names, summary["by_zone"], focus)
+            shares: dict[str, float] = {}
+            for zone, p in zip(sim.zone_names, sim.zone_weights, strict=True):
+                shares[zone] = shares.get(zone, 0.0) + float(p)
+            logger.info(
+                "training zones from now: %s",
+                ", ".join(f"{z} {100 * p:.0f}%" for z, p in shares.items()),
+            )
         elapsed = time.perf_counter() - started
         self.wall_s += elapsed  # validation is part of what a run costs
         logger.info(
@@ -526,6 +537,22 @@ class Trainer:
                 best["pooled"]["episodes"],
                 elapsed,
             )
+
+
+def failure_shares(zones: list[str], by_zone: dict[str, dict], focus: float) -> np.ndarray:
+    """The chance of each of ``zones`` (a run's zone list, repeats included) at a reset after
+    a validation whose per-zone summaries are ``by_zone``: a share ``1 - focus`` as listed (each
+    entry alike) and ``focus`` in proportion to the listed share times the zone's failure rate,
+    ``(failures + 1) / (episodes + 2)`` (a zone that failed nothing of few episodes keeps a
+    little). A zone the validation did not fly counts as failing every time."""
+    listed = np.full(len(zones), 1.0 / len(zones))
+    failing = np.ones(len(zones))
+    for k, zone in enumerate(zones):
+        if zone in by_zone:
+            n = by_zone[zone]["episodes"]
+            failing[k] = (n * (1.0 - by_zone[zone]["success_rate"]) + 1.0) / (n + 2.0)
+    weighted = listed * failing
+    return (1.0 - focus) * listed + focus * weighted / weighted.sum()
 
 
 def set_threads(torch_threads: int, numba_threads: int | None = None) -> None:

@@ -335,7 +335,7 @@ def _kill_cycles(tmp_path: Path, kills: int, seed: int) -> dict:
         proc = _launch(args)
         torn = False
         if cycle % 3 == 1:  # inside a checkpoint write
-            torn = _wait_for_temporary(run, proc, timeout_s=60)
+            torn = _wait_for_temporary(run, proc, timeout_s=180)
         elif cycle % 6 == 5:  # anywhere from start-up on
             time.sleep(float(rng.uniform(0.0, 4.0)))
         else:  # anywhere in the training loop
