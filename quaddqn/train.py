@@ -442,7 +442,7 @@ class Trainer:
                         self._check_finite()
                         self.selector.offer_rolling(self.score(), self.policy_payload)
                     elif crossings(episodes_before, self.episodes, every):
-                        self.validate(out)
+                        self.focus(self.validate(out))
                 now = time.perf_counter()
                 if now - sps_clock >= 5.0:
                     sps = (self.global_step - sps_steps) / (now - sps_clock)
@@ -493,17 +493,6 @@ class Trainer:
         )
         if out is not None:
             out.validation(self.global_step, summary)
-        focus = self.config.run.focus_failures
-        if focus > 0 and "by_zone" in summary:
-            sim = self.env.sim
-            sim.zone_weights = failure_shares(sim.zone_names, summary["by_zone"], focus)
-            shares: dict[str, float] = {}
-            for zone, p in zip(sim.zone_names, sim.zone_weights, strict=True):
-                shares[zone] = shares.get(zone, 0.0) + float(p)
-            logger.info(
-                "training zones from now: %s",
-                ", ".join(f"{z} {100 * p:.0f}%" for z, p in shares.items()),
-            )
         elapsed = time.perf_counter() - started
         self.wall_s += elapsed  # validation is part of what a run costs
         logger.info(
@@ -520,6 +509,23 @@ class Trainer:
                 {**summary, "episodes": self.episodes, "global_step": self.global_step}
             )
         return summary
+
+    def focus(self, summary: dict) -> None:
+        """With ``[run] focus_failures``, draw the zones of the episodes to come by the failure
+        rates of validation ``summary`` (:func:`failure_shares`). The validation at a run's end
+        changes nothing: a run resumed with a longer budget trains as one that had it."""
+        focus = self.config.run.focus_failures
+        if focus == 0 or "by_zone" not in summary:
+            return
+        sim = self.env.sim
+        sim.zone_weights = failure_shares(sim.zone_names, summary["by_zone"], focus)
+        shares: dict[str, float] = {}
+        for zone, p in zip(sim.zone_names, sim.zone_weights, strict=True):
+            shares[zone] = shares.get(zone, 0.0) + float(p)
+        logger.info(
+            "training zones from now: %s",
+            ", ".join(f"{z} {100 * p:.0f}%" for z, p in shares.items()),
+        )
 
     def confirm(self) -> None:
         """Re-fly the kept candidates; ``best.pt`` becomes the best over both sets."""

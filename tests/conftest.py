@@ -72,3 +72,27 @@ def metric_rows(path: Path) -> list[dict]:
     for row in rows:
         row.pop("wall_s")
     return rows
+
+
+def assert_resumes_exactly(make_config, steps: int, tmp_path: Path, seed: int):
+    """Train ``make_config(steps)`` straight, and ``make_config(steps // 2)`` then resumed to
+    ``steps``: the same weights to the bit and the same metrics rows. Returns the resumed
+    trainer."""
+    import torch
+
+    from quaddqn.train import Trainer, resume
+
+    straight = Trainer(make_config(steps), tmp_path / "straight", seed=seed)
+    straight.start()
+    straight.run(progress=False)
+    first = Trainer(make_config(steps // 2), tmp_path / "split", seed=seed)
+    first.start()
+    first.run(progress=False)
+    second = resume(tmp_path / "split", steps=steps)
+    second.run(progress=False)
+    a, b = straight.learner.online.state_dict(), second.learner.online.state_dict()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
+    rows = metric_rows(tmp_path / "split" / "metrics.csv")
+    assert metric_rows(tmp_path / "straight" / "metrics.csv") == rows
+    return second

@@ -10,15 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import assert_resumes_exactly, tiny_config
 from conftest import metric_rows as _rows
-from conftest import tiny_config
 
 from quaddqn.dqn import DQNConfig, DQNLearner, large_margin_loss
 from quaddqn.env import NavConfig
 from quaddqn.errors import QuaddqnError
 from quaddqn.memory import DEMO
 from quaddqn.planner import PlannerPolicy
-from quaddqn.train import Trainer, resume
+from quaddqn.train import Trainer
 
 
 def _demo_config(steps: int, share: float = 0.5):
@@ -70,18 +70,7 @@ def test_demos_leave_a_run_without_them_as_it_was(tmp_path):
 
 
 def test_a_run_with_demos_resumes_exactly(tmp_path):
-    straight = Trainer(_demo_config(320), tmp_path / "straight", seed=3)
-    straight.start()
-    straight.run(progress=False)
-    first = Trainer(_demo_config(160), tmp_path / "split", seed=3)
-    first.start()
-    first.run(progress=False)
-    second = resume(tmp_path / "split", steps=320)
-    second.run(progress=False)
-    a, b = straight.learner.online.state_dict(), second.learner.online.state_dict()
-    for key in a:
-        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
-    assert _rows(tmp_path / "straight" / "metrics.csv") == _rows(tmp_path / "split" / "metrics.csv")
+    assert_resumes_exactly(_demo_config, 320, tmp_path, seed=3)
     assert any(r["demo"] == "1" for r in _rows(tmp_path / "split" / "metrics.csv"))
 
 

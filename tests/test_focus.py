@@ -4,18 +4,19 @@ and off by default (a run without it draws its zones as before)."""
 
 from __future__ import annotations
 
+import csv
 from collections import Counter
 
 import numpy as np
 import pytest
-import torch
+from conftest import assert_resumes_exactly, tiny_config, with_run
 from conftest import metric_rows as _rows
-from conftest import tiny_config, with_run
 
+from quaddqn import train
 from quaddqn.env import NavConfig, NavSimulator
 from quaddqn.errors import QuaddqnError
 from quaddqn.runconfig import RunConfig
-from quaddqn.train import Trainer, failure_shares, resume
+from quaddqn.train import Trainer, failure_shares
 
 
 def _focus_config(steps: int, focus: float = 0.8):
@@ -62,37 +63,36 @@ def test_a_focused_run_draws_its_zones_by_the_last_validation(tmp_path):
     trainer = Trainer(_focus_config(700), tmp_path / "run", seed=5)
     trainer.start()
     seen = []
-    validate = trainer.validate
+    focus = trainer.focus
 
-    def watching_validate(out=None):
-        summary = validate(out)
-        seen.append((trainer.episodes, dict(summary["by_zone"]), trainer.env.sim.zone_weights))
-        return summary
+    def watching_focus(summary):
+        focus(summary)
+        seen.append((dict(summary["by_zone"]), trainer.env.sim.zone_weights))
 
-    trainer.validate = watching_validate
+    trainer.focus = watching_focus
     trainer.run(progress=False)
     assert len(seen) >= 3
-    for _, by_zone, weights in seen:
+    for by_zone, weights in seen:
         np.testing.assert_allclose(weights, failure_shares(["A", "B", "B"], by_zone, 0.8))
     rows = _rows(tmp_path / "run" / "metrics.csv")
     assert Counter(r["zone"] for r in rows).keys() == {"A", "B"}
 
 
-def test_a_focused_run_resumes_exactly(tmp_path):
-    straight = Trainer(_focus_config(480), tmp_path / "straight", seed=6)
-    straight.start()
-    straight.run(progress=False)
-    first = Trainer(_focus_config(240), tmp_path / "split", seed=6)
-    first.start()
-    first.run(progress=False)
-    assert first.env.sim.zone_weights is not None
-    second = resume(tmp_path / "split", steps=480)
-    np.testing.assert_array_equal(second.env.sim.zone_weights, first.env.sim.zone_weights)
-    second.run(progress=False)
-    a, b = straight.learner.online.state_dict(), second.learner.online.state_dict()
-    for key in a:
-        torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)
-    assert _rows(tmp_path / "straight" / "metrics.csv") == _rows(tmp_path / "split" / "metrics.csv")
+def test_a_focused_run_resumes_exactly(tmp_path, monkeypatch):
+    # a tiny network fails every validation episode, which would leave every zone its listed
+    # share: draw the shares from the validation's returns instead, which move with the
+    # network, so that any validation that set them would change the zones drawn after it
+    def by_returns(zones, by_zone, focus):
+        returns = sum(abs(by_zone[z]["mean_return"]) for z in set(zones))
+        return np.random.default_rng(int(returns * 1e6)).dirichlet(np.ones(len(zones)))
+
+    monkeypatch.setattr(train, "failure_shares", by_returns)
+    resumed = assert_resumes_exactly(_focus_config, 480, tmp_path, seed=6)
+    assert len(set(resumed.env.sim.zone_weights)) > 1
+    # the first half's end was validated off the every-6 grid (and that changed nothing)
+    with open(tmp_path / "split" / "validation.csv", newline="") as handle:
+        validated = [int(r["episode"]) for r in csv.DictReader(handle)]
+    assert any(e % 6 for e in validated[:-1]), validated
 
 
 def test_focus_off_leaves_the_zones_drawn_as_before(tmp_path):
