@@ -66,11 +66,13 @@ def test_the_generality_curriculum_keeps_the_rooms_family_out():
     from quaddqn.arena import resolve_zones
 
     general = _wobbles("general")
-    assert [p.name for p in general.phases] == ["AB", "D", "general"]
+    assert [p.name for p in general.phases] == ["AB", "D", "walls", "general"]
     assert general.phases[:2] == _wobbles("D").phases  # the protocol, then generality
     trained = {label for p in general.phases for label, _ in resolve_zones("wobbles", p.zone)}
     assert "fields:rooms" not in trained and {"fields:pillars", "D", "blocks:goals"} <= trained
-    assert general.phases[2].env == {"augment_mirror": True}
+    walls, mixed = general.phases[2:]
+    assert walls.zone == "fields:slalom" and walls.steps < mixed.steps  # walls with gaps first
+    assert walls.env == mixed.env == {"augment_mirror": True}
     assert general.env == {**_wobbles("D").env, "hfov_deg": 120.0}  # a wider camera throughout
 
 
