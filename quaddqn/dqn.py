@@ -224,6 +224,10 @@ class DQNConfig:
     # added to the loss, weighted by demo_weight and averaged over the batch's demo steps
     demo_margin: float = 0.0
     demo_weight: float = 1.0
+    # true: the replay draws each zone's transitions as often as the run draws that zone's
+    # episodes (each entry of the zone list alike, or [run] focus_failures' shares), not in
+    # proportion to the steps its episodes take (zone D's long episodes fill more of it)
+    balance_zones: bool = False
     n_step: int = 3  # n-step returns (1: the paper's one-step target; 3 learns faster here)
     huber: bool = True  # Huber (smooth L1) loss; false: mean squared error
     max_grad_norm: float = 10.0  # gradient clipping by global norm; <= 0: off

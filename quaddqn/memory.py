@@ -16,7 +16,11 @@ first frame repeated (what the env's reset stack holds), a stack never reaches a
 start, into another env's ring, or past the write head into frames already overwritten. With
 ``n_step > 1`` the reward is the discounted sum of up to n rewards, cut where the episode ends.
 
-Memory use is :func:`bytes_needed`: about 7.07 GB for 1,000,000 slots of 84x84 with a 3-vector
+Each slot also keeps its episode's group (the trainer's zone entry), which
+:meth:`ReplayMemory.sample` can weigh: ``shares`` draws each group's transitions with the chance
+given, whatever the number of steps its episodes took.
+
+Memory use is :func:`bytes_needed`: about 7.08 GB for 1,000,000 slots of 84x84 with a 3-vector
 goal (numpy allocates lazily: pages are only taken as they are written).
 """
 
@@ -38,9 +42,9 @@ _MAX_SAMPLE_ROUNDS = 64
 
 def bytes_needed(capacity: int, image_hw: tuple[int, int] = (84, 84), goal_dim: int = 3) -> int:
     """Bytes a memory of ``capacity`` slots takes: a uint8 frame, a uint8 action, a float32
-    reward, a uint8 of flags and a float32 goal vector per slot."""
+    reward, a uint8 of flags, a uint8 group and a float32 goal vector per slot."""
     height, width = image_hw
-    return int(capacity) * (height * width + 1 + 4 + 1 + 4 * int(goal_dim))
+    return int(capacity) * (height * width + 1 + 4 + 1 + 1 + 4 * int(goal_dim))
 
 
 class ReplayMemory:
@@ -91,13 +95,15 @@ class ReplayMemory:
         self.actions = np.zeros(shape, dtype=np.uint8)
         self.rewards = np.zeros(shape, dtype=np.float32)
         self.flags = np.zeros(shape, dtype=np.uint8)
+        self.groups = np.zeros(shape, dtype=np.uint8)
+        self.episode_group = np.zeros(self.n_envs, dtype=np.uint8)  # of each env's episode
         self.written = np.zeros(self.n_envs, dtype=np.int64)  # slots ever written, per env
         self.pending = np.zeros(self.n_envs, dtype=bool)  # newest slot awaits its action
 
     @property
     def nbytes(self) -> int:
         """Bytes held by the arrays."""
-        arrays = (self.frames, self.goals, self.actions, self.rewards, self.flags)
+        arrays = (self.frames, self.goals, self.actions, self.rewards, self.flags, self.groups)
         return sum(a.nbytes for a in arrays)
 
     def __len__(self) -> int:
@@ -135,17 +141,26 @@ class ReplayMemory:
         self.actions[envs, slot] = 0
         self.rewards[envs, slot] = 0.0
         self.flags[envs, slot] = flags
+        self.groups[envs, slot] = self.episode_group[envs]
         self.written[envs] += 1
 
-    def start(self, depth: np.ndarray, goal: np.ndarray | None, envs=None) -> None:
+    def start(
+        self, depth: np.ndarray, goal: np.ndarray | None, envs=None, group: np.ndarray | None = None
+    ) -> None:
         """Record the first observation of a new episode in each of ``envs`` (default: all).
 
         ``depth`` ``(M, k, H, W)`` uint8 (newest frame last; only that one is stored), ``goal``
-        ``(M, goal_dim)``. Starting an env whose episode has not ended abandons that episode: its
-        transitions stay, none reaches across into the new one.
+        ``(M, goal_dim)``, ``group`` ``(M,)`` the episodes' groups in [0, 255] (default 0).
+        Starting an env whose episode has not ended abandons that episode: its transitions stay,
+        none reaches across into the new one.
         """
         envs = self._envs(envs)
         frames = self._newest_frames(depth, len(envs))
+        if group is not None:
+            group = np.asarray(group).reshape(len(envs))
+            if (group < 0).any() or (group > 255).any():
+                raise ValueError("groups must be in [0, 255]")
+        self.episode_group[envs] = 0 if group is None else group
         self._write(envs, frames, self._goal(goal, len(envs)), START)
         self.pending[envs] = True
 
@@ -237,8 +252,12 @@ class ReplayMemory:
             active &= (flags & _DONE) == 0
         return ret, steps, terminated, valid
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """A uniform batch of complete transitions, drawn with ``rng``.
+    def sample(
+        self, batch_size: int, rng: np.random.Generator, shares: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """A batch of complete transitions, drawn with ``rng``: uniformly, or with ``shares``
+        (one per group) each row's group drawn with those chances and then one of that group's
+        transitions uniformly (:meth:`_grouped_draw`).
 
         Returns ``depth``, ``next_depth`` ``(B, k, H, W)`` uint8; ``goal``, ``next_goal``
         ``(B, goal_dim)`` float32; ``action`` ``(B,)`` int64; ``reward`` ``(B,)`` float32 (the
@@ -247,16 +266,13 @@ class ReplayMemory:
         ``demo`` ``(B,)`` float32, 1 where a demonstrator chose the action. Raises
         ``ValueError`` if the memory holds no complete transition.
         """
-        oldest = np.maximum(self.written - self.slots, 0)
-        sizes = self.written - oldest
-        bounds = np.cumsum(sizes)
+        draw = self._uniform_draw() if shares is None else self._grouped_draw(shares)
         env_parts, t_parts, have = [], [], 0
         for _ in range(_MAX_SAMPLE_ROUNDS):
-            if bounds[-1] == 0:
+            candidates = draw(2 * (batch_size - have) + 8, rng)
+            if candidates is None:
                 break
-            u = rng.integers(0, bounds[-1], size=2 * (batch_size - have) + 8)
-            env = np.searchsorted(bounds, u, side="right")
-            t = oldest[env] + u - (bounds[env] - sizes[env])
+            env, t = candidates
             _, _, _, ok = self._n_step(env, t)
             ok &= self._stack_indices(env, t)[1]
             env_parts.append(env[ok])
@@ -269,6 +285,52 @@ class ReplayMemory:
         env = np.concatenate(env_parts)[:batch_size]
         t = np.concatenate(t_parts)[:batch_size]
         return self._gather(env, t)
+
+    def _uniform_draw(self):
+        """``draw(n, rng)``: ``n`` candidate (env, logical slot) pairs, each slot held alike
+        (None if the memory is empty)."""
+        oldest = np.maximum(self.written - self.slots, 0)
+        sizes = self.written - oldest
+        bounds = np.cumsum(sizes)
+
+        def draw(n: int, rng: np.random.Generator):
+            if bounds[-1] == 0:
+                return None
+            u = rng.integers(0, bounds[-1], size=n)
+            env = np.searchsorted(bounds, u, side="right")
+            return env, oldest[env] + u - (bounds[env] - sizes[env])
+
+        return draw
+
+    def _grouped_draw(self, shares):
+        """``draw(n, rng)``: ``n`` candidates whose groups fall as ``shares`` says among the
+        transitions (slots with an action) held; a group the memory does not hold gets none and
+        the others share what it would have had in proportion (None: no share is held)."""
+        shares = np.asarray(shares, dtype=np.float64).reshape(-1)
+        if len(shares) > 256 or (shares < 0).any():
+            raise ValueError(f"shares must be at most 256 values >= 0, got {shares}")
+        used = np.minimum(self.written, self.slots)
+        oldest = np.maximum(self.written - self.slots, 0)
+        held_slot = np.arange(self.slots)[None, :] < used[:, None]
+        env_of, slot_of = np.nonzero(held_slot & ((self.flags & HAS_ACTION) > 0))
+        group = self.groups[env_of, slot_of]
+        held = np.bincount(group, minlength=256)
+        wanted = np.zeros(256)
+        wanted[: len(shares)] = shares
+        wanted[held == 0] = 0.0
+        if wanted.sum() <= 0:
+            return lambda n, rng: None
+        chance = wanted / wanted.sum()
+        by_group = np.argsort(group, kind="stable")
+        first = np.cumsum(held) - held
+
+        def draw(n: int, rng: np.random.Generator):
+            g = rng.choice(256, size=n, p=chance)
+            k = by_group[first[g] + (rng.random(n) * held[g]).astype(np.int64)]
+            env = env_of[k]
+            return env, oldest[env] + (slot_of[k] - oldest[env]) % self.slots
+
+        return draw
 
     def _gather(self, env: np.ndarray, t: np.ndarray) -> dict[str, np.ndarray]:
         ret, steps, terminated, _ = self._n_step(env, t)
@@ -312,6 +374,8 @@ class ReplayMemory:
             "actions": self.actions[:, :used],
             "rewards": self.rewards[:, :used],
             "flags": self.flags[:, :used],
+            "groups": self.groups[:, :used],
+            "episode_group": self.episode_group.copy(),
             "written": self.written.copy(),
             "pending": self.pending.copy(),
         }
@@ -319,7 +383,8 @@ class ReplayMemory:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict` output (arrays may be NumPy arrays or CPU tensors).
 
-        Raises ``ValueError`` if the memory was built with other settings.
+        Raises ``ValueError`` if the memory was built with other settings. A state saved before
+        slots kept groups puts every slot in group 0.
         """
         config = dict(state["config"])
         config["image_hw"] = list(config["image_hw"])
@@ -331,5 +396,11 @@ class ReplayMemory:
         for name in ("frames", "goals", "actions", "rewards", "flags"):
             getattr(self, name)[:, :used] = np.asarray(state[name])
             getattr(self, name)[:, used:] = 0
+        self.groups[:] = 0
+        if "groups" in state:
+            self.groups[:, :used] = np.asarray(state["groups"])
+            self.episode_group[:] = np.asarray(state["episode_group"])
+        else:
+            self.episode_group[:] = 0
         self.written[:] = np.asarray(state["written"])
         self.pending[:] = np.asarray(state["pending"])

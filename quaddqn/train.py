@@ -121,6 +121,11 @@ class Trainer:
             gamma=cfg.dqn.gamma,
             n_step=cfg.dqn.n_step,
         )
+        if cfg.dqn.balance_zones and len(self.env.sim.zone_names) > 256:
+            raise QuaddqnError(
+                "config: dqn.balance_zones: the replay weighs at most 256 zone entries, this "
+                f"run has {len(self.env.sim.zone_names)}"
+            )
         self.rng = np.random.default_rng(seed)
         self.global_step = 0
         self.episodes = 0
@@ -182,7 +187,7 @@ class Trainer:
         columns = self.selector.columns
         files.write_text(self.run_dir / "validation.csv", files.csv_text(columns, []))
         self.obs, _ = self.env.reset(seed=self.seed * 1000)
-        self.memory.start(self.obs["depth"], self.obs["goal"])
+        self.memory.start(self.obs["depth"], self.obs["goal"], group=self._groups(None))
         self._draw_demos(np.arange(self.config.run.num_envs))
 
     def _demo_zones(self, names: str) -> np.ndarray:
@@ -250,7 +255,9 @@ class Trainer:
         )
         if done.any():
             envs = np.flatnonzero(done)
-            self.memory.start(next_obs["depth"][envs], next_obs["goal"][envs], envs)
+            self.memory.start(
+                next_obs["depth"][envs], next_obs["goal"][envs], envs, self._groups(envs)
+            )
         self.stats.add(info, actions)
         rows = [self._finish(int(i), info, epsilon) for i in np.flatnonzero(done)]
         if done.any():
@@ -262,7 +269,8 @@ class Trainer:
         if self.global_step > cfg.learning_starts:
             for _ in range(crossings(before, self.global_step, cfg.train_freq)):
                 for _ in range(cfg.gradient_steps):
-                    losses = self.learner.update(self.memory.sample(cfg.batch_size, self.rng))
+                    batch = self.memory.sample(cfg.batch_size, self.rng, self.replay_shares())
+                    losses = self.learner.update(batch)
                     if not all(math.isfinite(v) for v in losses.values()):
                         raise QuaddqnError(
                             f"training stopped at step {self.global_step}: "
@@ -273,6 +281,24 @@ class Trainer:
             for _ in range(crossings(before, self.global_step, cfg.target_update_interval)):
                 self.learner.sync_target()
         return rows
+
+    def _groups(self, envs: np.ndarray | None) -> np.ndarray | None:
+        """The replay groups of the episodes ``envs`` (None: all) start: their zone entries,
+        with ``dqn.balance_zones`` (else None, every slot in one group)."""
+        if not self.config.dqn.balance_zones:
+            return None
+        zone_of = self.env.sim.zone_of
+        return zone_of if envs is None else zone_of[envs]
+
+    def replay_shares(self) -> np.ndarray | None:
+        """With ``dqn.balance_zones``, the share of the replay's draws each zone entry gets: the
+        chance of its episodes (None: draws in proportion to the stored steps)."""
+        if not self.config.dqn.balance_zones:
+            return None
+        sim = self.env.sim
+        if sim.zone_weights is not None:
+            return sim.zone_weights
+        return np.full(len(sim.zone_names), 1.0 / len(sim.zone_names))
 
     def _finish(self, i: int, info: dict, epsilon: float) -> dict:
         row = {

@@ -57,9 +57,9 @@ def _one_episode(memory: ReplayMemory, rewards, end: str, episode: int = 0, env:
         )
 
 
-def _by_key(memory: ReplayMemory, n: int = 2000, seed: int = 0) -> dict:
+def _by_key(memory: ReplayMemory, n: int = 2000, seed: int = 0, shares=None) -> dict:
     """Sample many rows; one row per distinct transition, keyed by (env, episode, step)."""
-    batch = memory.sample(n, np.random.default_rng(seed))
+    batch = memory.sample(n, np.random.default_rng(seed), shares)
     rows = {}
     for i in range(n):
         rows[_key(batch["depth"][i])] = {name: value[i] for name, value in batch.items()}
@@ -67,8 +67,8 @@ def _by_key(memory: ReplayMemory, n: int = 2000, seed: int = 0) -> dict:
 
 
 def test_size_formula_and_log_line(caplog):
-    # 84 * 84 frame + action + reward (float32) + flags + goal (3 float32) = 7074 bytes a slot.
-    assert bytes_needed(1_000_000) == 1_000_000 * (84 * 84 + 1 + 4 + 1 + 12)
+    # 84 * 84 frame + action + reward (float32) + flags + group + goal (3 float32) = 7075 bytes.
+    assert bytes_needed(1_000_000) == 1_000_000 * (84 * 84 + 1 + 4 + 1 + 1 + 12)
     assert bytes_needed(1_000_000) <= 7.5e9
     with caplog.at_level(logging.INFO, logger="quaddqn.memory"):
         memory = ReplayMemory(10_000, n_envs=4)
@@ -244,6 +244,7 @@ class _FakeEnvs:
         }
 
 
+@pytest.mark.parametrize("shares", [None, [1.0]], ids=["uniform", "grouped"])
 @pytest.mark.parametrize(
     "n_envs, k, n_step, capacity, next_step",
     [
@@ -253,12 +254,12 @@ class _FakeEnvs:
         (2, 2, 2, 2 * 400, True),
     ],
 )
-def test_interleaved_envs_match_what_they_fed(n_envs, k, n_step, capacity, next_step):
+def test_interleaved_envs_match_what_they_fed(n_envs, k, n_step, capacity, next_step, shares):
     memory = _memory(capacity=capacity, n_envs=n_envs, frame_stack=k, n_step=n_step, gamma=0.9)
     envs = _FakeEnvs(memory, seed=n_envs * 10 + k, next_step=next_step)
     for _ in range(60):
         envs.step()
-    rows = _by_key(memory, n=6000)
+    rows = _by_key(memory, n=6000, shares=shares)
     expected = {key: envs.expected(key) for key in envs.steps}
     expected = {key: row for key, row in expected.items() if row is not None}
     assert set(rows) == set(expected)
@@ -321,12 +322,61 @@ def test_resume_gives_the_same_samples_and_writes(tmp_path):
     interrupted.memory = resumed
     for _ in range(25):  # the rings wrap after the resume
         interrupted.step()
-    for name in ("frames", "goals", "actions", "rewards", "flags", "written", "pending"):
+    names = ("frames", "goals", "actions", "rewards", "flags", "groups", "written", "pending")
+    for name in names:
         assert np.array_equal(getattr(straight, name), getattr(resumed, name)), name
     a = straight.sample(64, np.random.default_rng(1))
     b = resumed.sample(64, np.random.default_rng(1))
     for name, value in a.items():
         assert np.array_equal(value, b[name]), name
+
+
+def _grouped_memory() -> ReplayMemory:
+    """A 1-env memory of ten episodes: 0-4 of group 0, 19 steps each; 5-9 of group 2, 3 steps
+    each (slots: 100 of group 0, 20 of group 2)."""
+    memory = _memory()
+    for episode in range(10):
+        long = episode < 5
+        stack = _frame(0, episode, 0)[None, None]
+        memory.start(stack, np.zeros((1, 3)), group=[0 if long else 2])
+        steps = 19 if long else 3
+        for i in range(steps):
+            last = i == steps - 1
+            next_stack = _frame(0, episode, i + 1)[None, None]
+            memory.add([0], [0.0], [last], [False], next_stack, np.zeros((1, 3)))
+    return memory
+
+
+def _group_shares(memory: ReplayMemory, shares, n: int = 4000) -> float:
+    """The share of group 2 (episodes 5-9) among ``n`` sampled transitions."""
+    batch = memory.sample(n, np.random.default_rng(3), shares)
+    return float(np.mean(batch["depth"][:, -1, 0, 1] >= 5))
+
+
+def test_shares_weigh_groups_not_steps():
+    memory = _grouped_memory()
+    assert np.bincount(memory.groups[0, : len(memory)]).tolist() == [100, 0, 20]
+    # Transitions: 95 of group 0 and 15 of group 2 (an episode's final slot has no action).
+    # Uniform: in proportion to the transitions held (95 against 15).
+    assert abs(_group_shares(memory, None) - 15 / 110) < 0.03
+    # Shares: half each, whatever the steps; a group with no share is never drawn, and the
+    # share of a group the memory does not hold (1) goes to the others in proportion.
+    assert abs(_group_shares(memory, [0.5, 0.0, 0.5]) - 0.5) < 0.03
+    assert _group_shares(memory, [0.0, 0.5, 0.5]) == 1.0
+    assert abs(_group_shares(memory, [0.25, 0.5, 0.25]) - 0.5) < 0.03
+    with pytest.raises(ValueError, match="too few"):
+        memory.sample(8, np.random.default_rng(0), [0.0, 1.0])
+    with pytest.raises(ValueError, match="groups must be"):
+        memory.start(_frame(0, 0, 0)[None, None], np.zeros((1, 3)), group=[256])
+
+
+def test_a_state_without_groups_loads_into_group_zero():
+    memory = _grouped_memory()
+    state = memory.state_dict()
+    del state["groups"], state["episode_group"]
+    other = _memory()
+    other.load_state_dict(state)
+    assert not other.groups.any() and np.array_equal(other.frames, memory.frames)
 
 
 def test_refuses_misuse():
