@@ -163,15 +163,18 @@ class StopRequest:
     native code (a Numba or torch call) is never lost; a second SIGINT interrupts at once.
 
     Outside the main thread (a sweep's trial runs in a thread of a Ray worker) signals cannot
-    be caught; whoever runs the thread stops it, and the run continues from its last
-    checkpoint."""
+    be caught: whoever runs the thread stops its loop with :attr:`everywhere` (a sweep's
+    trial, when its sweep is stopped: :func:`quaddqn.sweep.run_trial`), and the loop stops
+    as it does on a signal."""
 
     #: set by a process's own handlers before a loop starts (a try trained side by side): a
     #: signal that came before the loop's handlers stops the loop as it starts
     early = False
+    #: set from any thread: every loop of this process stops, as on a signal
+    everywhere = threading.Event()
 
     def __init__(self) -> None:
-        self.requested = StopRequest.early
+        self.signalled = StopRequest.early
         self._previous = {}
         if threading.current_thread() is not threading.main_thread():
             return
@@ -179,14 +182,21 @@ class StopRequest:
             sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)
         }
 
+    @property
+    def requested(self) -> bool:
+        """Whether the loop is to stop: a signal came, or :attr:`everywhere` is set."""
+        return self.signalled or StopRequest.everywhere.is_set()
+
     def _handle(self, signum, frame) -> None:
-        if self.requested and signum == signal.SIGINT:
+        if self.signalled and signum == signal.SIGINT:
             raise KeyboardInterrupt
-        self.requested = True
+        self.signalled = True
 
     def restore(self) -> None:
+        """Put back the handlers from before (once)."""
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+        self._previous = {}
 
 
 def csv_header(path: Path) -> tuple[str, ...] | None:

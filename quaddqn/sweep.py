@@ -9,10 +9,14 @@ writes ``trial.json``. A function trainable, one CPU (and one torch and Numba th
 default, a GPU a trial with ``--device cuda``; on a local Ray started for the sweep, or on a
 cluster with ``--address`` (``OUT`` must then be a folder every node sees).
 
-An interrupted or killed sweep continues with ``--resume``: Tune restores its experiment
-(``OUT/tune``), and each unfinished trial continues its run folder as ``quaddqn train --resume``
-does, from its last ``resume.pt`` (at most ``checkpoint_interval`` env steps are redone, and
-redone bit for bit); a trial with its ``trial.json`` is not run again.
+Ctrl-C (SIGINT) or SIGTERM to the sweep stops every running trial as Ctrl-C stops
+``quaddqn train``: it saves its ``resume.pt`` where it is (the driver writes ``OUT/stopping``,
+which the trials watch, and ends once none is running; a trial evaluating finishes first); a
+second Ctrl-C ends the sweep at once. An interrupted or killed sweep continues with
+``--resume``: Tune restores its experiment (``OUT/tune``), and each unfinished trial continues
+its run folder as ``quaddqn train --resume`` does, from its last ``resume.pt`` (after a kill,
+at most ``checkpoint_interval`` env steps are redone, and redone bit for bit); a trial with its
+``trial.json`` is not run again.
 
 At the end, and with ``--summary``, :func:`summarise` writes ``OUT/summary.md`` and
 ``OUT/summary.csv`` (a row per variant and evaluated zone: mean and min-max over seeds of
@@ -22,11 +26,14 @@ zone) and ``OUT/curves.png`` (success over training episodes, mean and min-max o
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
 import os
+import signal
 import statistics
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -41,21 +48,35 @@ INSTALL_HINT = "quaddqn sweep needs Ray Tune: pip install 'quaddqn[ray]'"
 TRIAL_FILE = "trial.json"
 SWEEP_FILE = "sweep.json"
 TUNE_NAME = "tune"
+#: In ``OUT`` while the sweep stops: its trials' loops stop where they are and save.
+STOP_FILE = "stopping"
+#: How often (seconds) a trial looks for :data:`STOP_FILE`.
+STOP_POLL_S = 0.5
+
+
+class TrialInterrupted(QuaddqnError):
+    """A trial its sweep stopped (it saved where it was): not a failure."""
 
 
 # ---------------------------------------------------------------- one trial
 
 
-def run_trial(trial: dict, report: Callable[[dict], None] | None = None) -> dict:
+def run_trial(
+    trial: dict, report: Callable[[dict], None] | None = None, stop_file: Path | None = None
+) -> dict:
     """Train ``trial`` (a sweep file's trial as plain data) in its run folder, continuing the
     run found there, evaluate it, and return (and write to ``trial.json``) its result;
-    ``report`` is given every validation's numbers as they come."""
+    ``report`` is given every validation's numbers as they come. Once ``stop_file`` exists
+    the training stops and saves as on Ctrl-C, and :class:`TrialInterrupted` says so."""
     from quaddqn import jobs
 
     run_dir = Path(trial["run_dir"])
     done = read_trial(run_dir)
     if done is not None and done.get("name") == trial["name"]:
         return done["result"]
+    interrupted = f"{run_dir}: interrupted; the sweep's --resume continues it"
+    if stop_file is not None and stop_file.exists():
+        raise TrialInterrupted(interrupted)  # the sweep stops: a trial started now trains nothing
     log_path = run_dir / "sweep.log"
 
     def echo(line: str) -> None:
@@ -74,9 +95,12 @@ def run_trial(trial: dict, report: Callable[[dict], None] | None = None) -> dict
         job = jobs.start(plan_of(trial), run_dir, echo=echo)
     summary = {"interrupted": False}
     if not job.finished:
-        summary = job.run(progress=False, echo=echo, on_validation=on_validation)
+        with stopped_by(stop_file):
+            summary = job.run(progress=False, echo=echo, on_validation=on_validation)
     if summary["interrupted"]:
-        raise QuaddqnError(f"{run_dir}: interrupted; the sweep's --resume continues it")
+        phase = f" (phase {summary['phase']})" if "phase" in summary else ""
+        echo(f"interrupted at episode {summary['episodes']}, step {summary['global_step']}{phase}")
+        raise TrialInterrupted(interrupted)
     result = {
         "name": trial["name"],
         "variant": trial["variant"],
@@ -97,6 +121,34 @@ def run_trial(trial: dict, report: Callable[[dict], None] | None = None) -> dict
                 flat[f"{which}_{zone}_collision"] = e["collision_rate"]
         report(flat)
     return result
+
+
+@contextlib.contextmanager
+def stopped_by(stop_file: Path | None):
+    """While in it, a thread looks for ``stop_file`` every :data:`STOP_POLL_S` seconds and,
+    once it exists, stops this process's training loops (:attr:`StopRequest.everywhere`): a
+    trial's loop runs outside the main thread, where no signal reaches it."""
+    from quaddqn.runfiles import StopRequest
+
+    StopRequest.everywhere.clear()
+    if stop_file is None:
+        yield
+        return
+    done = threading.Event()
+
+    def watch() -> None:
+        while not done.wait(STOP_POLL_S):
+            if stop_file.exists():
+                StopRequest.everywhere.set()
+                return
+
+    watcher = threading.Thread(target=watch, name="quaddqn-stop", daemon=True)
+    watcher.start()
+    try:
+        yield
+    finally:
+        done.set()
+        watcher.join()
 
 
 def read_trial(run_dir: Path) -> dict | None:
@@ -208,10 +260,12 @@ def _csv_rows(path: Path) -> list[dict]:
 
 
 def tune_trainable(config: dict) -> None:
-    """The Ray Tune function trainable: one trial of the grid (``config["trial"]``)."""
+    """The Ray Tune function trainable: one trial of the grid (``config["trial"]``), which
+    stops when its sweep's :data:`STOP_FILE` appears (its run folder is ``OUT/runs/NAME``)."""
     from ray import tune
 
-    run_trial(config["trial"], report=tune.report)
+    trial = config["trial"]
+    run_trial(trial, report=tune.report, stop_file=Path(trial["run_dir"]).parents[1] / STOP_FILE)
 
 
 # ---------------------------------------------------------------- the sweep
@@ -305,7 +359,9 @@ def run_sweep(
             object_store_memory=100 * 1024**2,
         )
         where = f"a local Ray ({slots * cpus} CPUs)"
+    stop_file = out / STOP_FILE
     try:
+        stop_file.unlink(missing_ok=True)  # left by a sweep killed while it stopped
         pending = [t for t in sweep.trials if read_trial(Path(t["run_dir"])) is None]
         echo(
             f"sweep {sweep.name}: {len(sweep.trials)} trials ({len(pending)} to run) on {where}; "
@@ -341,7 +397,10 @@ def run_sweep(
                     name=TUNE_NAME,
                     storage_path=str(out),
                     verbose=0,
-                    callbacks=[_echo_callback(tune, echo)],
+                    callbacks=[
+                        _echo_callback(tune, echo, stop_file),
+                        _stop_callback(tune, stop_file, echo),
+                    ],
                     failure_config=tune.FailureConfig(max_failures=0),
                 ),
             )
@@ -350,16 +409,18 @@ def run_sweep(
         failed = [
             (Path(r.path).name if r.path else "?", files.reason(r.error))
             for r in results
-            if r.error is not None
+            if r.error is not None and not isinstance(r.error, TrialInterrupted)
         ]
     finally:
+        stop_file.unlink(missing_ok=True)
         ray.shutdown()
     complete = sum(read_trial(Path(t["run_dir"])) is not None for t in sweep.trials)
     return {"complete": complete, "trials": len(sweep.trials), "failed": failed, "fit_s": fit_s}
 
 
-def _echo_callback(tune, echo):
-    """A Tune callback that prints a line per validation and per finished or failed trial."""
+def _echo_callback(tune, echo, stop_file: Path):
+    """A Tune callback that prints a line per validation and per finished, failed or (while
+    ``stop_file`` exists) stopped trial."""
 
     class Echo(tune.Callback):
         def on_trial_result(self, iteration, trials, trial, result, **info):
@@ -383,9 +444,49 @@ def _echo_callback(tune, echo):
                 )
 
         def on_trial_error(self, iteration, trials, trial, **info):
-            echo(f"{_trial_name(trial)}: failed (its run folder keeps its last checkpoint)")
+            if stop_file.exists():
+                echo(f"{_trial_name(trial)}: stopped (saved where it was)")
+            else:
+                echo(f"{_trial_name(trial)}: failed (its run folder keeps its last checkpoint)")
 
     return Echo()
+
+
+def _stop_callback(tune, stop_file: Path, echo):
+    """A Tune callback that makes SIGINT/SIGTERM to the sweep stop its trials cleanly: it takes
+    the signals over from Tune for the run (:class:`StopRequest`; a second SIGINT interrupts
+    at once), writes ``stop_file``, which the trials watch (:func:`run_trial`: each saves where
+    it is and ends), and once none is running hands the SIGINT on to Tune, which ends the run
+    as it ends one on Ctrl-C (the experiment saved for ``--resume``)."""
+
+    class Stop(tune.Callback):
+        stop = None
+
+        def setup(self, **info):
+            from quaddqn.runfiles import StopRequest
+
+            self.stop = StopRequest()  # after Tune's own SIGINT handler, which it replaces
+
+        def on_step_begin(self, iteration, trials, **info):
+            if self.stop is None or not self.stop.requested:
+                return
+            running = [t for t in trials if t.status == "RUNNING"]
+            if not stop_file.exists():
+                files.write_text(stop_file, "the sweep stops: its trials save and end\n")
+                echo(
+                    f"stopping: {len(running)} running trials save where they are "
+                    f"(Ctrl-C again: at once, from their last checkpoints)"
+                )
+            if not running:
+                self.stop.restore()
+                self.stop = None
+                signal.raise_signal(signal.SIGINT)  # to Tune's handler: the run ends
+
+        def on_experiment_end(self, trials, **info):
+            if self.stop is not None:
+                self.stop.restore()
+
+    return Stop()
 
 
 # ---------------------------------------------------------------- the summary

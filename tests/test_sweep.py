@@ -3,6 +3,7 @@ killed sweep continues with ``--resume``, and a bad sweep file stops in one line
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
@@ -172,6 +173,52 @@ def test_the_summary_is_markdown_csv_and_curves(killed_sweep):
     assert "| base | A | 0 1 |" in again.output
     twice = CliRunner().invoke(main, ["sweep", str(sweep), "--out", str(out)])
     assert twice.exit_code == 2 and "--resume" in twice.output  # a second sweep there: refused
+
+
+def test_a_sigint_to_the_sweep_saves_its_trials_where_they_are(tmp_path):
+    """SIGINT to the sweep's driver, as Ctrl-C sends it, once its trial has trained a few
+    episodes: the trial stops as ``quaddqn train`` does on Ctrl-C, saving ``resume.pt`` at the
+    episode and step it reached (its periodic checkpoint is past its budget, so no other
+    ``resume.pt`` can be there), and the sweep ends interrupted (exit 130), not failed."""
+    pytest.importorskip("ray.tune")
+    from quaddqn.checkpoint import load_checkpoint
+
+    write_config(tmp_path, steps=5000, checkpoint_interval=100_000)
+    sweep = write_sweep(tmp_path, seeds=(0,))
+    out = tmp_path / "out"
+    trial = out / "runs" / "base-seed0"
+    log = tmp_path / "sweep.out"
+    with open(log, "w") as handle:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "quaddqn.cli", "sweep", str(sweep), "--out", str(out)],
+            stdout=handle,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # the signal reaches the driver alone
+        )
+    try:
+        deadline = time.monotonic() + 120
+        while process.poll() is None:
+            lines = (trial / "metrics.csv").read_text() if (trial / "metrics.csv").is_file() else ""
+            if lines.count("\n") > 4:  # the header and 4 episodes
+                break
+            assert time.monotonic() < deadline, "the trial logged no episodes"
+            time.sleep(0.05)
+        os.kill(process.pid, signal.SIGINT)
+        process.wait(timeout=120)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)  # the Ray it started, whatever happened
+        process.wait()
+    output = log.read_text()
+    assert process.returncode == 130, output
+    assert "interrupted: 0 of 1 trials finished" in output
+    assert (trial / "resume.pt").is_file(), "the trial did not save where it stopped"
+    rows = deterministic(trial / "metrics.csv")
+    counters = load_checkpoint(trial / "resume.pt")["counters"]
+    assert counters["episodes"] == len(rows) >= 4
+    assert int(rows[-1]["global_step"]) <= counters["global_step"] < 5000
+    assert "interrupted at episode" in (trial / "sweep.log").read_text()
+    assert not (out / "stopping").exists()
 
 
 def run_bad(tmp_path, text: str, *args: str):
