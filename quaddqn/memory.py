@@ -97,6 +97,7 @@ class ReplayMemory:
         self.flags = np.zeros(shape, dtype=np.uint8)
         self.groups = np.zeros(shape, dtype=np.uint8)
         self.episode_group = np.zeros(self.n_envs, dtype=np.uint8)  # of each env's episode
+        self.held = np.zeros(256, dtype=np.int64)  # transitions (slots with an action) a group
         self.written = np.zeros(self.n_envs, dtype=np.int64)  # slots ever written, per env
         self.pending = np.zeros(self.n_envs, dtype=bool)  # newest slot awaits its action
 
@@ -136,6 +137,8 @@ class ReplayMemory:
 
     def _write(self, envs: np.ndarray, frames: np.ndarray, goals: np.ndarray, flags) -> None:
         slot = self.written[envs] % self.slots
+        lost = (self.flags[envs, slot] & HAS_ACTION) > 0  # transitions the ring overwrites
+        np.subtract.at(self.held, self.groups[envs, slot][lost], 1)
         self.frames[envs, slot] = frames
         self.goals[envs, slot] = goals
         self.actions[envs, slot] = 0
@@ -201,6 +204,7 @@ class ReplayMemory:
             | np.where(demo.reshape(len(envs)), DEMO, 0)
         )
         self.flags[envs, slot] |= step_flags.astype(np.uint8)
+        np.add.at(self.held, self.groups[envs, slot], 1)
         done = terminated | truncated
         frames = self._newest_frames(next_depth, len(envs))
         self._write(envs, frames, self._goal(next_goal, len(envs)), np.where(done, FINAL, 0))
@@ -256,8 +260,8 @@ class ReplayMemory:
         self, batch_size: int, rng: np.random.Generator, shares: np.ndarray | None = None
     ) -> dict[str, np.ndarray]:
         """A batch of complete transitions, drawn with ``rng``: uniformly, or with ``shares``
-        (one per group) each row's group drawn with those chances and then one of that group's
-        transitions uniformly (:meth:`_grouped_draw`).
+        (one per group) each group's transitions with that chance, however many it holds
+        (:meth:`_grouped_draw`).
 
         Returns ``depth``, ``next_depth`` ``(B, k, H, W)`` uint8; ``goal``, ``next_goal``
         ``(B, goal_dim)`` float32; ``action`` ``(B,)`` int64; ``reward`` ``(B,)`` float32 (the
@@ -303,32 +307,27 @@ class ReplayMemory:
         return draw
 
     def _grouped_draw(self, shares):
-        """``draw(n, rng)``: ``n`` candidates whose groups fall as ``shares`` says among the
-        transitions (slots with an action) held; a group the memory does not hold gets none and
-        the others share what it would have had in proportion (None: no share is held)."""
+        """``draw(n, rng)``: candidates whose groups fall as ``shares`` says among the
+        transitions held: a uniform draw of about ``n / acceptance`` slots, each kept with the
+        chance ``share / transitions held`` of its group, scaled so that the most wanted group
+        keeps all; a group the memory does not hold gets none and the others share what it
+        would have had in proportion (None: no share is held)."""
         shares = np.asarray(shares, dtype=np.float64).reshape(-1)
         if len(shares) > 256 or (shares < 0).any():
             raise ValueError(f"shares must be at most 256 values >= 0, got {shares}")
-        used = np.minimum(self.written, self.slots)
-        oldest = np.maximum(self.written - self.slots, 0)
-        held_slot = np.arange(self.slots)[None, :] < used[:, None]
-        env_of, slot_of = np.nonzero(held_slot & ((self.flags & HAS_ACTION) > 0))
-        group = self.groups[env_of, slot_of]
-        held = np.bincount(group, minlength=256)
         wanted = np.zeros(256)
         wanted[: len(shares)] = shares
-        wanted[held == 0] = 0.0
-        if wanted.sum() <= 0:
+        ratio = np.divide(wanted, self.held, out=np.zeros(256), where=self.held > 0)
+        if ratio.max() <= 0:
             return lambda n, rng: None
-        chance = wanted / wanted.sum()
-        by_group = np.argsort(group, kind="stable")
-        first = np.cumsum(held) - held
+        keep = ratio / ratio.max()
+        acceptance = float((self.held * keep).sum() / max(len(self), 1))
+        uniform = self._uniform_draw()
 
         def draw(n: int, rng: np.random.Generator):
-            g = rng.choice(256, size=n, p=chance)
-            k = by_group[first[g] + (rng.random(n) * held[g]).astype(np.int64)]
-            env = env_of[k]
-            return env, oldest[env] + (slot_of[k] - oldest[env]) % self.slots
+            env, t = uniform(int(np.ceil(n / acceptance)), rng)
+            kept = rng.random(len(t)) < keep[self.groups[env, t % self.slots]]
+            return env[kept], t[kept]
 
         return draw
 
@@ -404,3 +403,5 @@ class ReplayMemory:
             self.episode_group[:] = 0
         self.written[:] = np.asarray(state["written"])
         self.pending[:] = np.asarray(state["pending"])
+        acted = (self.flags & HAS_ACTION) > 0
+        self.held[:] = np.bincount(self.groups[acted], minlength=256)

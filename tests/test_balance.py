@@ -35,7 +35,7 @@ def test_the_memory_keeps_each_episode_s_zone_entry_and_draws_by_entry(tmp_path)
     shares = trainer.replay_shares()
     np.testing.assert_allclose(shares, [1 / 3] * 3)
     env, t = memory._grouped_draw(shares)(30_000, np.random.default_rng(0))
-    drawn = np.bincount(memory.groups[env, t % memory.slots], minlength=3) / 30_000
+    drawn = np.bincount(memory.groups[env, t % memory.slots], minlength=3) / len(t)
     np.testing.assert_allclose(drawn, shares, atol=0.015)
     # the focus's shares, when set, are the ones the replay follows
     sim.zone_weights = np.array([0.6, 0.2, 0.2])

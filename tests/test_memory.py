@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from quaddqn.checkpoint import load_checkpoint, save_checkpoint
-from quaddqn.memory import ReplayMemory, bytes_needed
+from quaddqn.memory import HAS_ACTION, ReplayMemory, bytes_needed
 
 HW = (2, 2)
 
@@ -259,6 +259,8 @@ def test_interleaved_envs_match_what_they_fed(n_envs, k, n_step, capacity, next_
     envs = _FakeEnvs(memory, seed=n_envs * 10 + k, next_step=next_step)
     for _ in range(60):
         envs.step()
+    # the transitions counted as they come and go with the ring
+    assert memory.held.sum() == memory.held[0] == ((memory.flags & HAS_ACTION) > 0).sum()
     rows = _by_key(memory, n=6000, shares=shares)
     expected = {key: envs.expected(key) for key in envs.steps}
     expected = {key: row for key, row in expected.items() if row is not None}
@@ -322,7 +324,8 @@ def test_resume_gives_the_same_samples_and_writes(tmp_path):
     interrupted.memory = resumed
     for _ in range(25):  # the rings wrap after the resume
         interrupted.step()
-    names = ("frames", "goals", "actions", "rewards", "flags", "groups", "written", "pending")
+    names = ("frames", "goals", "actions", "rewards", "flags", "groups", "held", "written")
+    names += ("pending",)
     for name in names:
         assert np.array_equal(getattr(straight, name), getattr(resumed, name)), name
     a = straight.sample(64, np.random.default_rng(1))
@@ -357,6 +360,7 @@ def test_shares_weigh_groups_not_steps():
     memory = _grouped_memory()
     assert np.bincount(memory.groups[0, : len(memory)]).tolist() == [100, 0, 20]
     # Transitions: 95 of group 0 and 15 of group 2 (an episode's final slot has no action).
+    assert memory.held[:3].tolist() == [95, 0, 15]
     # Uniform: in proportion to the transitions held (95 against 15).
     assert abs(_group_shares(memory, None) - 15 / 110) < 0.03
     # Shares: half each, whatever the steps; a group with no share is never drawn, and the
