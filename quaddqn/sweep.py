@@ -20,8 +20,10 @@ at most ``checkpoint_interval`` env steps are redone, and redone bit for bit); a
 
 At the end, and with ``--summary``, :func:`summarise` writes ``OUT/summary.md`` and
 ``OUT/summary.csv`` (a row per variant and evaluated zone: mean and min-max over seeds of
-success, collisions, env steps and trainer time), ``OUT/trials.csv`` (a row per trial and
-zone) and ``OUT/curves.png`` (success over training episodes, mean and min-max over seeds).
+success, collisions, env steps and trainer time, and the CPU and precision the trials trained
+on, since finished trials may be carried from other machines), ``OUT/trials.csv`` (a row per
+trial and zone) and ``OUT/curves.png`` (success over training episodes, mean and min-max over
+seeds).
 """
 
 from __future__ import annotations
@@ -524,9 +526,39 @@ def collect(sweep: Sweep) -> list[dict]:
                     "episodes": result["episodes"],
                     "env_steps": result["env_steps"],
                     "trainer_s": result["trainer_s"],
+                    "machine": machine_of(Path(trial["run_dir"])),
                 }
             )
     return rows
+
+
+def machine_of(run_dir: Path) -> str:
+    """The CPU (or GPU) and precision a trial trained on, from its phases' ``config.toml``
+    (``[machine]``): e.g. ``AMD EPYC (avx2) fp32``; several, in training order, where its phases
+    trained on different machines; ``""`` where none is recorded."""
+    import tomllib
+
+    labels = []
+    for folder in phase_folders(run_dir):
+        try:
+            machine = tomllib.loads((folder / "config.toml").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        machine = machine.get("machine", {})
+        if machine.get("cpu") and machine.get("precision"):
+            labels.append(f"{machine['cpu']} {machine['precision']}")
+    return " + ".join(dict.fromkeys(labels))
+
+
+def _machines(rows: list[dict]) -> str:
+    """The machines of a group's trials: one label, or each with its seeds."""
+    seeds: dict = {}
+    for row in rows:
+        seeds.setdefault(row["machine"] or "not recorded", []).append(str(row["seed"]))
+    if len(seeds) == 1:
+        return next(iter(seeds))
+    return "; ".join(f"{label}: seed{'s' * (len(s) > 1)} {' '.join(s)}"
+                     for label, s in seeds.items())  # fmt: skip
 
 
 GROUP_KEYS = ("success", "collision", "latest_success", "latest_collision", "env_steps",
@@ -554,6 +586,7 @@ def group(sweep: Sweep, rows: list[dict]) -> list[dict]:
                 "zone": zone,
                 "seeds": " ".join(str(r["seed"]) for r in here),
                 "planned": len(planned[(variant, arena)]),
+                "machines": _machines(here),
             }
             for key in GROUP_KEYS:
                 values = [r[key] for r in here if r[key] is not None]
@@ -582,7 +615,7 @@ def markdown(sweep: Sweep, groups: list[dict]) -> str:
     arenas = len({g["arena"] for g in groups}) > 1
     head = ["variant"] + (["arena"] if arenas else []) + ["zone", "seeds", "success", "collisions"]
     head += ["success, latest.pt", "collisions, latest.pt"] if latest else []
-    head += ["env steps", "trainer time"]
+    head += ["env steps", "trainer time", "machine"]
     lines = [
         f"`quaddqn sweep {sweep.path.name}`: held-out evaluation of `best.pt` per variant and "
         "zone, mean (min-max) over seeds",
@@ -604,15 +637,16 @@ def markdown(sweep: Sweep, groups: list[dict]) -> str:
             else f"{steps['mean']:,.0f} ({steps['min']:,.0f}-{steps['max']:,.0f})"
         )  # fmt: skip
         cells.append("-" if secs["mean"] is None else _duration(secs))
+        cells.append(g["machines"])
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def group_csv(groups: list[dict]) -> str:
-    columns = ["variant", "arena", "zone", "seeds"]
+    columns = ["variant", "arena", "zone", "seeds", "machines"]
     columns += [f"{key}_{stat}" for key in GROUP_KEYS for stat in ("mean", "min", "max")]
     flat = [
-        {**{k: g[k] for k in columns[:4]},
+        {**{k: g[k] for k in columns[:5]},
          **{f"{key}_{stat}": g[key][stat] for key in GROUP_KEYS for stat in ("mean", "min", "max")}}
         for g in groups
     ]  # fmt: skip

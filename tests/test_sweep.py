@@ -305,3 +305,27 @@ def test_finished_trials_carried_without_checkpoints_are_not_trained_again(kille
     assert {p: p.read_text() for p in carried.rglob("sweep.log")} == logs  # nothing trained
     assert not list(carried.rglob("*.pt"))
     assert (carried / "summary.md").read_text() == (out / "summary.md").read_text()
+
+
+def test_the_summary_names_the_machine_of_every_trial(killed_sweep, tmp_path):
+    """Each group's CPU and precision (from its trials' ``config.toml``), and each seed's where
+    finished trials were carried from another kind of machine."""
+    from quaddqn.machine import detect
+
+    precision = tiny_config(300).dqn.precision  # the trials' (fp32)
+    here = f"{detect().kind} {precision}"
+    out, sweep = killed_sweep["out"], killed_sweep["sweep"]
+    assert f"| {here} |" in (out / "summary.md").read_text()
+    carried = tmp_path / "out"
+    shutil.copytree(out / "runs", carried / "runs", ignore=shutil.ignore_patterns("*.pt"))
+    config = carried / "runs" / "base-seed1" / "config.toml"
+    text = config.read_text()
+    assert f'cpu = "{detect().kind}"' in text
+    config.write_text(text.replace(f'cpu = "{detect().kind}"', 'cpu = "Intel Xeon (amx)"'))
+    result = CliRunner().invoke(main, ["sweep", str(sweep), "--out", str(carried), "--summary"])
+    assert result.exit_code == 0, result.output
+    there = f"Intel Xeon (amx) {precision}"
+    assert f"| {here}: seed 0; {there}: seed 1 |" in result.output
+    with open(carried / "trials.csv", newline="") as handle:
+        machines = {row["trial"]: row["machine"] for row in csv.DictReader(handle)}
+    assert machines == {"base-seed0": here, "base-seed1": there}
