@@ -282,6 +282,18 @@ def _ray():
     return ray, tune
 
 
+def _start_ray(ray, where: str, **options) -> None:
+    """``ray.init(**options)``; a Ray that does not start (or a cluster out of reach) is one
+    line, not Ray's traceback."""
+    try:
+        ray.init(**options)
+    except Exception as exc:  # Ray raises bare Exceptions (e.g. its node's startup timeout)
+        with contextlib.suppress(Exception):
+            ray.shutdown()  # what it started of itself
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise QuaddqnError(f"ray: {where} did not start: {first}") from None
+
+
 def _trial_name(trial) -> str:
     return trial.config["trial"]["name"]
 
@@ -348,11 +360,14 @@ def run_sweep(
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # no status tables: our own lines
     if address is not None:
-        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
         where = f"the Ray cluster at {address}"
+        _start_ray(ray, where, address=address, log_to_driver=False, logging_level=logging.WARNING)
     else:
         slots = max_concurrent or max(1, _usable_cores() // cpus)
-        ray.init(
+        where = f"a local Ray ({slots * cpus} CPUs)"
+        _start_ray(
+            ray,
+            where,
             num_cpus=slots * cpus,
             num_gpus=None if gpus else 0,
             include_dashboard=False,
@@ -360,7 +375,6 @@ def run_sweep(
             logging_level=logging.WARNING,
             object_store_memory=100 * 1024**2,
         )
-        where = f"a local Ray ({slots * cpus} CPUs)"
     stop_file = out / STOP_FILE
     try:
         stop_file.unlink(missing_ok=True)  # left by a sweep killed while it stopped

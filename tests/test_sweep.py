@@ -263,6 +263,21 @@ def test_without_ray_sweep_says_how_to_install_it(tmp_path, monkeypatch):
     )
 
 
+def test_a_ray_that_does_not_start_is_one_line_and_exit_2(tmp_path, monkeypatch):
+    ray = pytest.importorskip("ray")
+
+    def init(**options):
+        raise Exception("The current node timed out during startup. This could happen ...")
+
+    monkeypatch.setattr(ray, "init", init)
+    result = run_bad(tmp_path, '[sweep]\nconfig = ["tiny.toml"]\n', "--max-concurrent", "2")
+    assert result.exit_code == 2, result.output
+    assert result.output.strip() == (
+        "quaddqn: error: ray: a local Ray (2 CPUs) did not start: "
+        "The current node timed out during startup. This could happen ..."
+    )
+
+
 def test_the_grid_is_arenas_zones_variants_seeds(tmp_path):
     write_config(tmp_path, steps=100)
     (tmp_path / "v.toml").write_text("[dqn]\ndueling = true\n")
