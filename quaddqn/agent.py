@@ -45,9 +45,16 @@ def load_policy(
     env_config = NavConfig.from_dict(env_data, source=f"{path.name}: config.env").for_evaluation()
     dqn_config = DQNConfig.from_dict(config["dqn"], source=f"{path.name}: config.dqn")
     # The checkpoint's model is the greedy policy already (the average, if training kept one).
-    # Its float32 weights fly in the precision this machine computes best (quaddqn.machine):
-    # a network trained in bf16 is not slowed down by emulated bf16 where the CPU lacks it.
-    dqn_config = replace(dqn_config, policy_average=0.0, precision="auto", channels_last=None)
+    # Its float32 weights fly in the precision they were trained and validated in, so that an
+    # evaluation flies as the validation did on any CPU; but a network trained in bf16 flies in
+    # fp32 where bf16 would be emulated, not slowed down by it (quaddqn.machine decides).
+    trained = dqn_config.precision  # as resolved for training ("auto" in older checkpoints)
+    dqn_config = replace(
+        dqn_config,
+        policy_average=0.0,
+        precision="fp32" if trained == "fp32" else "auto",
+        channels_last=None,
+    )
     n_actions = len(ACTION_SETS[env_config.action_set].values_deg)
     learner = DQNLearner(
         n_actions,

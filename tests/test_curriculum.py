@@ -123,14 +123,15 @@ def test_a_bad_curriculum_table_names_the_file_and_key(table, key):
         parse(table, "my.toml")
 
 
-def _tiny_curriculum(learning_starts_2=None, tries=1):
+def _tiny_curriculum(learning_starts_2=None, tries=1, first_learns=True):
     second = {} if learning_starts_2 is None else {"learning_starts": learning_starts_2}
     # stop_success is out of reach on B at this budget: every try is flown
     run = {"stop_success": 1.0} if tries > 1 else {}
+    first = {} if first_learns else {"learning_starts": 10_000}
     return Curriculum(
         dqn={"learning_starts": 64},
         phases=(
-            Phase(name="first", zone="A", steps=160),
+            Phase(name="first", zone="A", steps=160, dqn=first),
             Phase(name="second", zone="B", steps=160, dqn=second, run=run, tries=tries),
         ),
     )
@@ -359,11 +360,20 @@ def _side_by_side(monkeypatch, cores=4):
     return {**TINY, "run": {**TINY["run"], "threads": 0}}
 
 
+#: The phases before the tries learn nothing in the side-by-side tests: they run on 2 threads
+#: one way and on the (mocked) 4 cores the other, and where the CPU's convolutions round
+#: differently by thread count (seen on an AMD EPYC with AVX-512) their networks would differ
+#: in the last bits. The tries themselves run on two threads both ways.
+SIDE_BY_SIDE = {"tries": 2, "first_learns": False}
+
+
 def test_tries_side_by_side_train_as_they_do_one_after_another(tmp_path, monkeypatch):
     # One after another on two threads each, and side by side on 4 cores, two cores a try.
-    straight = _create(tmp_path / "straight", _tiny_curriculum(tries=2), tiny=TWO_THREADS)
+    straight = _create(tmp_path / "straight", _tiny_curriculum(**SIDE_BY_SIDE), tiny=TWO_THREADS)
     straight.run(progress=False, echo=lambda _: None)
-    side = _create(tmp_path / "side", _tiny_curriculum(tries=2), tiny=_side_by_side(monkeypatch))
+    side = _create(
+        tmp_path / "side", _tiny_curriculum(**SIDE_BY_SIDE), tiny=_side_by_side(monkeypatch)
+    )
     lines = []
     assert not side.run(progress=False, echo=lines.append)["interrupted"]
     assert any("phase second try 2: validation at episode" in line for line in lines)
@@ -399,9 +409,11 @@ def test_tries_side_by_side_stopped_by_a_signal_resume_to_the_same_networks(tmp_
     import threading
     import time
 
-    straight = _create(tmp_path / "straight", _tiny_curriculum(tries=2), tiny=TWO_THREADS)
+    straight = _create(tmp_path / "straight", _tiny_curriculum(**SIDE_BY_SIDE), tiny=TWO_THREADS)
     straight.run(progress=False, echo=lambda _: None)
-    split = _create(tmp_path / "split", _tiny_curriculum(tries=2), tiny=_side_by_side(monkeypatch))
+    split = _create(
+        tmp_path / "split", _tiny_curriculum(**SIDE_BY_SIDE), tiny=_side_by_side(monkeypatch)
+    )
     tries = [tmp_path / "split" / name for name in ("2-second", "2-second-try2")]
 
     def stop_once_both_train() -> None:

@@ -29,6 +29,28 @@ def _episodes(zone: str, episodes: int, **run):
     return with_run(tiny_config(1, zone=zone), steps=0, episodes=episodes, validate_every=4, **run)
 
 
+def test_an_fp32_network_evaluates_as_it_validated_on_a_cpu_with_hardware_bf16(
+    tmp_path, monkeypatch
+):
+    """``quaddqn eval`` flies a network in the precision it was trained and validated in: an
+    fp32 run's best.pt, loaded where bf16 is native, flies its validation episodes again to the
+    same returns (in bf16 they would differ)."""
+    import quaddqn.machine
+
+    trainer = Trainer(_episodes("A", 8, validate_episodes=4), tmp_path / "run", seed=3)
+    trainer.start()
+    trainer.run(progress=False)
+    best = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert best["config"]["dqn"]["precision"] == "fp32"
+    xeon = quaddqn.machine.CPU("Intel Xeon", "x86_64", frozenset({"avx512f", "amx_bf16"}), 1)
+    monkeypatch.setattr(quaddqn.machine, "detect", lambda *args: xeon)
+    assert quaddqn.machine.resolve("auto").precision == "bf16"  # what "auto" would fly in
+    config, act = load_policy(tmp_path / "run" / "best.pt")
+    again = summarise(run_episodes(config, act, 4, reset_seed=validation_seed))
+    for key in ("success_rate", "collision_rate", "mean_return", "mean_length"):
+        assert best["validation"][key] == again[key], key
+
+
 def test_validation_splits_its_episodes_evenly_over_the_zones(tmp_path):
     # B is trained on twice as often as A, but validated as often: the targets are per zone.
     trainer = Trainer(_episodes("A,B,B", 8, validate_episodes=5), tmp_path / "run", seed=2)
