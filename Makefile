@@ -40,16 +40,16 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
-# The main job on a built-in default: the protocol's pretraining on Wobbles zones A and B (300
-# episodes, the built-in curriculum of --zone A,B), a replay GIF and the paper's figures, then
+# The main job on a built-in default: Wobbles zones A and B (30 k env steps, the built-in
+# curriculum of --zone A,B; DEMO_STEPS=N for another budget), a replay GIF and the paper's figures, then
 # best.pt (picked by validation) beside the reactive and random baselines on 200 held-out
 # episodes of zone B, whose short walls the reactive baseline (it follows the gap) never passes.
 # All under runs/demo/.
 DEMO := runs/demo
-DEMO_EPISODES ?=
+DEMO_STEPS ?=
 demo: $(STAMP)
 	rm -rf $(DEMO)
-	$(BIN)/quaddqn train --arena wobbles --zone A,B $(if $(DEMO_EPISODES),--episodes $(DEMO_EPISODES)) --run-dir $(DEMO)/train
+	$(BIN)/quaddqn train --arena wobbles --zone A,B $(if $(DEMO_STEPS),--steps $(DEMO_STEPS)) --run-dir $(DEMO)/train
 	$(BIN)/quaddqn replay $(DEMO)/train --zone B --out $(DEMO)/episode.gif
 	$(BIN)/quaddqn plot $(DEMO)/train --out $(DEMO)/plots
 	$(BIN)/quaddqn arena show wobbles --out $(DEMO)/wobbles.png
