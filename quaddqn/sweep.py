@@ -555,10 +555,10 @@ def machine_of(run_dir: Path) -> str:
     labels = []
     for folder in phase_folders(run_dir):
         try:
-            machine = tomllib.loads((folder / "config.toml").read_text(encoding="utf-8"))
+            recorded = tomllib.loads((folder / "config.toml").read_text(encoding="utf-8"))
         except (OSError, ValueError):
             continue
-        machine = machine.get("machine", {})
+        machine = recorded.get("machine", {})
         if machine.get("cpu") and machine.get("precision"):
             labels.append(f"{machine['cpu']} {machine['precision']}")
     return " + ".join(dict.fromkeys(labels))
