@@ -11,7 +11,7 @@ elsewhere torch emulates it, and a batch-32 update is about 10x slower than in f
   ``~/.cache/quaddqn/probe.json`` (per CPU model and torch version). On CUDA: ``bf16`` where
   the GPU supports it.
 - **channels-last** (NHWC convolutions, the first run on the space-to-depth frames): on where
-  torch has oneDNN (faster in both precisions on both CPU kinds measured), off on CUDA.
+  torch has oneDNN (faster on every CPU kind measured), off on CUDA.
 - **torch threads**: every core this process may run on (its CPU affinity). The env and the
   learner take turns, never run at once, so each may use all cores while the other waits.
 - **Numba threads**: the same count, at most Numba's own limit.
