@@ -41,9 +41,10 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 
 # The main job on a built-in default: Wobbles zones A and B (45 k env steps, the built-in
-# curriculum of --zone A,B; DEMO_STEPS=N for another budget), a replay GIF and the paper's figures, then
-# best.pt (picked by validation) beside the reactive and random baselines on 200 held-out
-# episodes of zone B, whose short walls the reactive baseline (it follows the gap) never passes.
+# curriculum of --zone A,B; DEMO_STEPS=N for another budget), a replay GIF and the paper's
+# figures, then best.pt (picked by validation) beside the reactive and random baselines on 200
+# held-out episodes of zone B, whose short walls the reactive baseline (it follows the gap)
+# never passes.
 # All under runs/demo/.
 DEMO := runs/demo
 DEMO_STEPS ?=

@@ -550,15 +550,14 @@ def machine_of(run_dir: Path) -> str:
     """The CPU (or GPU) and precision a trial trained on, from its phases' ``config.toml``
     (``[machine]``): e.g. ``AMD EPYC (avx2) fp32``; several, in training order, where its phases
     trained on different machines; ``""`` where none is recorded."""
-    import tomllib
+    from quaddqn.config import read_toml
 
     labels = []
     for folder in phase_folders(run_dir):
         try:
-            recorded = tomllib.loads((folder / "config.toml").read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+            machine = read_toml(folder / "config.toml").get("machine", {})
+        except QuaddqnError:
             continue
-        machine = recorded.get("machine", {})
         if machine.get("cpu") and machine.get("precision"):
             labels.append(f"{machine['cpu']} {machine['precision']}")
     return " + ".join(dict.fromkeys(labels))
