@@ -185,7 +185,12 @@ def resume(
     run_dir = Path(run_dir)
     if curricula.is_curriculum_dir(run_dir):
         if episodes is not None or steps is not None:
-            raise QuaddqnError("--resume: a curriculum run keeps its own phases' budgets")
+            newest = curricula.phase_dirs(run_dir)[-1]
+            raise QuaddqnError(
+                f"{run_dir}: --episodes/--steps: a curriculum run keeps its phases' budgets "
+                f"({curricula.CURRICULUM_FILE}); give a phase more in its own folder, e.g. "
+                f"--resume {newest} --episodes N"
+            )
         runner = curricula.CurriculumRun.open(run_dir)
         done = runner.state["finished"]
         echo(f"resuming {run_dir}: {done} of {len(runner.phases)} phases finished")

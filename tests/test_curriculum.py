@@ -4,6 +4,7 @@ of a phase, and the plain command on a tiny budget."""
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -317,6 +318,10 @@ def test_the_plain_command_trains_the_curriculum_and_eval_takes_the_folder(tmp_p
     assert result.exit_code == 0 and (tmp_path / "plots" / "success.png").is_file()
     result = runner.invoke(main, ["train", "--resume", str(run)])
     assert result.exit_code == 0 and "2 of 2 phases finished" in result.output
+    longer = runner.invoke(main, ["train", "--resume", str(run), "--episodes", "9"])
+    assert longer.exit_code == 2 and "keeps its phases' budgets" in longer.output
+    named = Path(longer.output.split("--resume ")[-1].split()[0])
+    assert named.parent == run and (named / "metrics.csv").is_file()
     again = runner.invoke(main, [*args, "--config", str(config), "--run-dir", str(run)])
     assert again.exit_code == 2 and "holds a run already" in again.output
 
