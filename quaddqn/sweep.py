@@ -420,7 +420,8 @@ def run_sweep(
                     failure_config=tune.FailureConfig(max_failures=0),
                 ),
             )
-        results = tuner.fit()
+        with _quiet_stops(stop_file):
+            results = tuner.fit()
         fit_s = time.perf_counter() - started
         failed = [
             (Path(r.path).name if r.path else "?", files.reason(r.error))
@@ -432,6 +433,31 @@ def run_sweep(
         ray.shutdown()
     complete = sum(read_trial(Path(t["run_dir"])) is not None for t in sweep.trials)
     return {"complete": complete, "trials": len(sweep.trials), "failed": failed, "fit_s": fit_s}
+
+
+#: The loggers whose errors Tune writes when a trial ends before it finishes.
+TUNE_ERROR_LOGGERS = ("ray.tune.execution.tune_controller", "ray.tune.tune")
+
+
+@contextlib.contextmanager
+def _quiet_stops(stop_file: Path):
+    """Tune's errors (a traceback each) for trials the sweep stopped, left out: they saved
+    where they were, which the sweep's own lines say; a trial that failed is still logged."""
+
+    def keep(record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        if isinstance(error, TrialInterrupted):
+            return False
+        return not (stop_file.exists() and record.getMessage().startswith("Trials did not"))
+
+    loggers = [logging.getLogger(name) for name in TUNE_ERROR_LOGGERS]
+    for logger in loggers:
+        logger.addFilter(keep)
+    try:
+        yield
+    finally:
+        for logger in loggers:
+            logger.removeFilter(keep)
 
 
 def _echo_callback(tune, echo, stop_file: Path):

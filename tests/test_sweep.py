@@ -212,6 +212,7 @@ def test_a_sigint_to_the_sweep_saves_its_trials_where_they_are(tmp_path):
     output = log.read_text()
     assert process.returncode == 130, output
     assert "interrupted: 0 of 1 trials finished" in output
+    assert "Traceback" not in output and "did not complete" not in output  # a stop, not a failure
     assert (trial / "resume.pt").is_file(), "the trial did not save where it stopped"
     rows = deterministic(trial / "metrics.csv")
     counters = load_checkpoint(trial / "resume.pt")["counters"]
