@@ -228,6 +228,11 @@ class DQNConfig:
     # episodes (each entry of the zone list alike, or [run] focus_failures' shares), not in
     # proportion to the steps its episodes take (zone D's long episodes fill more of it)
     balance_zones: bool = False
+    # > 0: prioritized replay (Schaul et al. 2016): transitions drawn in proportion to
+    # (|TD error| + 1e-3)^priority_alpha, new ones at the highest priority yet, and the loss
+    # weighted by (N P)^-priority_beta over the batch's largest (quaddqn.memory); 0: uniform
+    priority_alpha: float = 0.0
+    priority_beta: float = 0.5
     n_step: int = 3  # n-step returns (1: the paper's one-step target; 3 learns faster here)
     huber: bool = True  # Huber (smooth L1) loss; false: mean squared error
     max_grad_norm: float = 10.0  # gradient clipping by global norm; <= 0: off
@@ -279,6 +284,13 @@ class DQNConfig:
                 (0.0 <= self.demo_share < 1.0, "demo_share", "in [0, 1)"),
                 (self.demo_margin >= 0, "demo_margin", ">= 0"),
                 (self.demo_weight >= 0, "demo_weight", ">= 0"),
+                (0.0 <= self.priority_alpha <= 1.0, "priority_alpha", "in [0, 1]"),
+                (0.0 <= self.priority_beta <= 1.0, "priority_beta", "in [0, 1]"),
+                (
+                    not (self.priority_alpha > 0 and self.balance_zones),
+                    "priority_alpha",
+                    "0 with balance_zones (the replay draws by priority or by zone, not both)",
+                ),
                 (self.n_step >= 1, "n_step", ">= 1"),
                 (self.hidden >= 1, "hidden", ">= 1"),
                 (self.precision in ("auto", "fp32", "bf16"), "precision", "auto, fp32 or bf16"),
@@ -365,6 +377,7 @@ class DQNLearner:
             self.online.parameters(), lr=cfg.lr, eps=cfg.adam_eps, fused=True
         )
         self.updates = 0
+        self.td_errors = np.zeros(0, dtype=np.float32)  # |TD error| of the last weighted batch
         # bf16: the networks run on bfloat16 copies of their float32 weights, cast once a
         # change instead of by autocast at every forward pass (the same numbers).
         self._online_bf16 = Bf16Copy(self.online) if cfg.bf16 else None
@@ -446,7 +459,9 @@ class DQNLearner:
         ``batch`` holds ``depth``, ``next_depth`` ``(B, k, H, W)`` uint8; ``goal``, ``next_goal``
         ``(B, g)``; ``action`` ``(B,)`` int; ``reward`` (n-step return), ``terminated``,
         ``discount`` (``gamma^n``) ``(B,)``; and, for ``demo_margin``, ``demo`` ``(B,)`` (1: a
-        demonstrator's step), whose :func:`large_margin_loss` joins the TD loss.
+        demonstrator's step), whose :func:`large_margin_loss` joins the TD loss; with
+        ``weight`` ``(B,)`` (prioritized replay) the TD loss is the weighted mean and
+        :attr:`td_errors` the batch's absolute TD errors (NumPy, for the new priorities).
         """
         cfg = self.config
         depth, goal = self._tensors(batch["depth"], batch.get("goal"))
@@ -469,7 +484,13 @@ class DQNLearner:
             )  # (B,)
             q_all = online(depth, goal).float()  # (B, A)
         q = q_all.gather(1, action[:, None]).squeeze(1)  # (B,)
-        td_loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
+        if "weight" in batch:
+            weight = torch.as_tensor(batch["weight"], device=self.device).float()
+            each = (F.smooth_l1_loss if cfg.huber else F.mse_loss)(q, y, reduction="none")
+            td_loss = (weight * each).mean()
+            self.td_errors = (q - y).detach().abs().cpu().numpy()
+        else:
+            td_loss = F.smooth_l1_loss(q, y) if cfg.huber else F.mse_loss(q, y)
         loss = td_loss
         if cfg.demo_margin > 0 and "demo" in batch:
             demo = torch.as_tensor(batch["demo"], device=self.device).float()

@@ -20,6 +20,12 @@ Each slot also keeps its episode's group (the trainer's zone entry), which
 :meth:`ReplayMemory.sample` can weigh: ``shares`` draws each group's transitions with the chance
 given, whatever the number of steps its episodes took.
 
+With ``priority_alpha > 0`` the draws are prioritized (Schaul et al., 2016): each transition is
+drawn in proportion to ``p^alpha``, ``p`` its last absolute TD error plus
+:data:`PRIORITY_EPS` (:meth:`ReplayMemory.update_priorities`), a new one at the largest ``p``
+yet; each sample carries its slot's ``index`` and the importance weight
+``(N P(i))^-beta / max_batch``, ``N`` the transitions held.
+
 Memory use is :func:`bytes_needed`: about 7.08 GB for 1,000,000 slots of 84x84 with a 3-vector
 goal (numpy allocates lazily: pages are only taken as they are written).
 """
@@ -38,6 +44,8 @@ START, FINAL, HAS_ACTION, TERMINATED, TRUNCATED, DEMO = 1, 2, 4, 8, 16, 32
 _DONE = TERMINATED | TRUNCATED
 #: Draws of candidates before :meth:`ReplayMemory.sample` gives up finding complete transitions.
 _MAX_SAMPLE_ROUNDS = 64
+#: Added to a transition's absolute TD error for its priority: no transition is never drawn.
+PRIORITY_EPS = 1e-3
 
 
 def bytes_needed(capacity: int, image_hw: tuple[int, int] = (84, 84), goal_dim: int = 3) -> int:
@@ -65,6 +73,8 @@ class ReplayMemory:
         goal_dim: int = 3,
         n_step: int = 1,
         gamma: float = 0.99,
+        priority_alpha: float = 0.0,
+        priority_beta: float = 0.5,
     ) -> None:
         self.n_envs = int(n_envs)
         self.slots = int(capacity) // self.n_envs
@@ -100,6 +110,16 @@ class ReplayMemory:
         self.held = np.zeros(256, dtype=np.int64)  # transitions (slots with an action) a group
         self.written = np.zeros(self.n_envs, dtype=np.int64)  # slots ever written, per env
         self.pending = np.zeros(self.n_envs, dtype=bool)  # newest slot awaits its action
+        self.priority_alpha = float(priority_alpha)
+        self.priority_beta = float(priority_beta)
+        # p^alpha of each slot that holds a transition (0: none), with prioritized draws
+        self.priorities = np.zeros(shape, dtype=np.float64) if self.prioritized else None
+        self.max_priority = 1.0  # the largest p yet: a new transition's
+
+    @property
+    def prioritized(self) -> bool:
+        """Whether draws follow the transitions' priorities (``priority_alpha > 0``)."""
+        return self.priority_alpha > 0
 
     @property
     def nbytes(self) -> int:
@@ -145,6 +165,8 @@ class ReplayMemory:
         self.rewards[envs, slot] = 0.0
         self.flags[envs, slot] = flags
         self.groups[envs, slot] = self.episode_group[envs]
+        if self.priorities is not None:
+            self.priorities[envs, slot] = 0.0
         self.written[envs] += 1
 
     def start(
@@ -205,6 +227,8 @@ class ReplayMemory:
         )
         self.flags[envs, slot] |= step_flags.astype(np.uint8)
         np.add.at(self.held, self.groups[envs, slot], 1)
+        if self.priorities is not None:
+            self.priorities[envs, slot] = self.max_priority**self.priority_alpha
         done = terminated | truncated
         frames = self._newest_frames(next_depth, len(envs))
         self._write(envs, frames, self._goal(next_goal, len(envs)), np.where(done, FINAL, 0))
@@ -267,10 +291,16 @@ class ReplayMemory:
         ``(B, goal_dim)`` float32; ``action`` ``(B,)`` int64; ``reward`` ``(B,)`` float32 (the
         n-step return); ``terminated`` ``(B,)`` float32 (1 only for a true termination within
         the n steps); ``discount`` ``(B,)`` float32, ``gamma^m`` for the m steps taken;
-        ``demo`` ``(B,)`` float32, 1 where a demonstrator chose the action. Raises
-        ``ValueError`` if the memory holds no complete transition.
+        ``demo`` ``(B,)`` float32, 1 where a demonstrator chose the action; prioritized, also
+        ``index`` ``(B,)`` int64 (the slots, for :meth:`update_priorities`) and ``weight``
+        ``(B,)`` float32. Raises ``ValueError`` if the memory holds no complete transition.
         """
-        draw = self._uniform_draw() if shares is None else self._grouped_draw(shares)
+        if self.prioritized:
+            if shares is not None:
+                raise ValueError("prioritized draws take no shares")
+            draw = self._prioritized_draw()
+        else:
+            draw = self._uniform_draw() if shares is None else self._grouped_draw(shares)
         env_parts, t_parts, have = [], [], 0
         for _ in range(_MAX_SAMPLE_ROUNDS):
             candidates = draw(2 * (batch_size - have) + 8, rng)
@@ -288,7 +318,36 @@ class ReplayMemory:
             raise ValueError(f"the replay memory holds too few complete transitions ({have})")
         env = np.concatenate(env_parts)[:batch_size]
         t = np.concatenate(t_parts)[:batch_size]
-        return self._gather(env, t)
+        batch = self._gather(env, t)
+        if self.prioritized:
+            index = env * self.slots + t % self.slots
+            chance = self.priorities.reshape(-1)[index] / self.priorities.sum()
+            weight = (int(self.held.sum()) * chance) ** -self.priority_beta
+            batch["index"] = index
+            batch["weight"] = (weight / weight.max()).astype(np.float32)
+        return batch
+
+    def update_priorities(self, index: np.ndarray, td_errors: np.ndarray) -> None:
+        """Set the priorities of the slots ``index`` (a batch's) from their TD errors."""
+        p = np.abs(np.asarray(td_errors, dtype=np.float64)).reshape(-1) + PRIORITY_EPS
+        self.max_priority = max(self.max_priority, float(p.max()))
+        self.priorities.reshape(-1)[np.asarray(index)] = p**self.priority_alpha
+
+    def _prioritized_draw(self):
+        """``draw(n, rng)``: ``n`` candidate (env, logical slot) pairs, each transition with the
+        chance of its priority (None if the memory holds none)."""
+        cumulative = np.cumsum(self.priorities.reshape(-1))
+        newest = self.written - 1
+
+        def draw(n: int, rng: np.random.Generator):
+            if cumulative[-1] <= 0:
+                return None
+            u = rng.random(n) * cumulative[-1]
+            flat = np.minimum(np.searchsorted(cumulative, u, side="right"), len(cumulative) - 1)
+            env, slot = np.divmod(flat, self.slots)
+            return env, newest[env] - (newest[env] - slot) % self.slots
+
+        return draw
 
     def _uniform_draw(self):
         """``draw(n, rng)``: ``n`` candidate (env, logical slot) pairs, each slot held alike
@@ -377,6 +436,11 @@ class ReplayMemory:
             "episode_group": self.episode_group.copy(),
             "written": self.written.copy(),
             "pending": self.pending.copy(),
+            **(
+                {"priorities": self.priorities[:, :used], "max_priority": self.max_priority}
+                if self.priorities is not None
+                else {}
+            ),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -405,3 +469,10 @@ class ReplayMemory:
         self.pending[:] = np.asarray(state["pending"])
         acted = (self.flags & HAS_ACTION) > 0
         self.held[:] = np.bincount(self.groups[acted], minlength=256)
+        if self.priorities is not None:
+            if "priorities" in state:
+                self.priorities[:, :used] = np.asarray(state["priorities"])
+                self.priorities[:, used:] = 0.0
+                self.max_priority = float(state["max_priority"])
+            else:  # saved without priorities: every transition at the highest
+                self.priorities[:] = np.where(acted, self.max_priority**self.priority_alpha, 0)

@@ -120,6 +120,8 @@ class Trainer:
             goal_dim=3,
             gamma=cfg.dqn.gamma,
             n_step=cfg.dqn.n_step,
+            priority_alpha=cfg.dqn.priority_alpha,
+            priority_beta=cfg.dqn.priority_beta,
         )
         if cfg.dqn.balance_zones and len(self.env.sim.zone_names) > 256:
             raise QuaddqnError(
@@ -271,6 +273,8 @@ class Trainer:
                 for _ in range(cfg.gradient_steps):
                     batch = self.memory.sample(cfg.batch_size, self.rng, self.replay_shares())
                     losses = self.learner.update(batch)
+                    if self.memory.prioritized:
+                        self.memory.update_priorities(batch["index"], self.learner.td_errors)
                     if not all(math.isfinite(v) for v in losses.values()):
                         raise QuaddqnError(
                             f"training stopped at step {self.global_step}: "

@@ -350,6 +350,25 @@ def test_update_takes_a_replay_memory_batch():
     assert all(isinstance(v, float) and np.isfinite(v) for v in result.values())
 
 
+def test_importance_weights_scale_each_transition_s_loss():
+    _, batch, _ = _chain_batch()
+    config = _small_config(gamma=0.5)
+    plain, ones, half, zeros = (DQNLearner(2, config) for _ in range(4))
+    plain.update(batch)
+    ones.update({**batch, "weight": np.ones(4, np.float32)})
+    # Rows 2 and 3 weighted 0 of 4: the loss of rows 0 and 1 alone at half weight.
+    result = zeros.update({**batch, "weight": np.array([1, 1, 0, 0], np.float32)})
+    half.update({**{k: v[:2] for k, v in batch.items()}, "weight": np.full(2, 0.5, np.float32)})
+    for a, b, c, d in zip(
+        *(n.online.parameters() for n in (plain, ones, half, zeros)), strict=True
+    ):
+        torch.testing.assert_close(a, b)
+        torch.testing.assert_close(c, d)
+    assert zeros.td_errors.shape == (4,) and (zeros.td_errors >= 0).all()
+    huber = np.where(zeros.td_errors < 1, 0.5 * zeros.td_errors**2, zeros.td_errors - 0.5)
+    assert result["td_loss"] == pytest.approx(float((huber * [1, 1, 0, 0]).mean()), rel=1e-5)
+
+
 def test_state_round_trip_continues_identically(tmp_path):
     frames, batch, _ = _chain_batch()
     config = _small_config(gamma=0.5, precision="fp32")

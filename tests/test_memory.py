@@ -308,8 +308,10 @@ def test_sample_shapes_and_dtypes():
         assert batch[name].shape == (5,) and batch[name].dtype == np.float32
 
 
-def test_resume_gives_the_same_samples_and_writes(tmp_path):
+@pytest.mark.parametrize("alpha", [0.0, 0.6])  # uniform; prioritized
+def test_resume_gives_the_same_samples_and_writes(tmp_path, alpha):
     kwargs = {"capacity": 2 * 30, "n_envs": 2, "frame_stack": 2, "n_step": 2}
+    kwargs["priority_alpha"] = alpha
     straight = _memory(**kwargs)
     uninterrupted = _FakeEnvs(straight, seed=5, next_step=False)
     for _ in range(45):
@@ -325,7 +327,7 @@ def test_resume_gives_the_same_samples_and_writes(tmp_path):
     for _ in range(25):  # the rings wrap after the resume
         interrupted.step()
     names = ("frames", "goals", "actions", "rewards", "flags", "groups", "held", "written")
-    names += ("pending",)
+    names += ("pending", "priorities", "max_priority")
     for name in names:
         assert np.array_equal(getattr(straight, name), getattr(resumed, name)), name
     a = straight.sample(64, np.random.default_rng(1))
@@ -334,10 +336,10 @@ def test_resume_gives_the_same_samples_and_writes(tmp_path):
         assert np.array_equal(value, b[name]), name
 
 
-def _grouped_memory() -> ReplayMemory:
+def _grouped_memory(**kwargs) -> ReplayMemory:
     """A 1-env memory of ten episodes: 0-4 of group 0, 19 steps each; 5-9 of group 2, 3 steps
     each (slots: 100 of group 0, 20 of group 2)."""
-    memory = _memory()
+    memory = _memory(**kwargs)
     for episode in range(10):
         long = episode < 5
         stack = _frame(0, episode, 0)[None, None]
@@ -372,6 +374,53 @@ def test_shares_weigh_groups_not_steps():
         memory.sample(8, np.random.default_rng(0), [0.0, 1.0])
     with pytest.raises(ValueError, match="groups must be"):
         memory.start(_frame(0, 0, 0)[None, None], np.zeros((1, 3)), group=[256])
+
+
+def test_prioritized_draws_follow_the_td_errors_with_importance_weights():
+    alpha, beta = 0.5, 0.4
+    memory = _grouped_memory(priority_alpha=alpha, priority_beta=beta)
+    rng = np.random.default_rng(3)
+    # New transitions all at the highest priority yet: drawn as uniformly, weights 1.
+    batch = memory.sample(4000, rng)
+    assert abs(np.mean(batch["depth"][:, -1, 0, 1] >= 5) - 15 / 110) < 0.03
+    assert np.all(batch["weight"] == 1.0)
+    # Every slot index names the sampled transition's own slot.
+    assert np.array_equal(memory.frames.reshape(-1, *HW)[batch["index"]], batch["depth"][:, -1])
+    # TD errors: 8.999 on group 2's transitions (episodes 5-9), 0 on group 0's.
+    errors = np.where(batch["depth"][:, -1, 0, 1] >= 5, 8.999, 0.0)
+    memory.update_priorities(batch["index"], errors)
+    high, low = 9.0**alpha, 1e-3**alpha
+    assert memory.max_priority == pytest.approx(9.0)
+    batch = memory.sample(4000, rng)
+    share = np.mean(batch["depth"][:, -1, 0, 1] >= 5)
+    assert abs(share - 15 * high / (15 * high + 95 * low)) < 0.01
+    # (N P)^-beta over the batch's largest: a group 0 row weighs (high / low)^beta more.
+    group2 = batch["depth"][:, -1, 0, 1] >= 5
+    assert not group2.all()
+    np.testing.assert_allclose(batch["weight"][~group2], 1.0)
+    np.testing.assert_allclose(batch["weight"][group2], (low / high) ** beta, rtol=1e-6)
+    # A new transition starts at the highest priority yet.
+    memory.start(_frame(0, 10, 0)[None, None], np.zeros((1, 3)))
+    memory.add([0], [0.0], [False], [False], _frame(0, 10, 1)[None, None], np.zeros((1, 3)))
+    slot = (memory.written[0] - 2) % memory.slots
+    assert memory.priorities[0, slot] == pytest.approx(high)
+    with pytest.raises(ValueError, match="no shares"):
+        memory.sample(8, rng, [0.5, 0.5])
+
+
+def test_prioritized_slots_follow_their_transitions_around_the_rings():
+    memory = _memory(capacity=2 * 30, n_envs=2, frame_stack=2, n_step=2, priority_alpha=0.6)
+    envs = _FakeEnvs(memory, seed=4, next_step=False)
+    rng = np.random.default_rng(0)
+    for _ in range(80):  # both rings wrap more than once
+        envs.step()
+        if memory.written.min() > 4:
+            batch = memory.sample(16, rng)
+            newest = memory.frames.reshape(-1, *HW)[batch["index"]]
+            assert np.array_equal(newest, batch["depth"][:, -1])
+            memory.update_priorities(batch["index"], rng.random(16) * 5)
+    acted = (memory.flags & HAS_ACTION) > 0
+    assert np.all((memory.priorities > 0) == acted)  # a slot without a transition is never drawn
 
 
 def test_a_state_without_groups_loads_into_group_zero():

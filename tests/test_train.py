@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,13 +25,24 @@ from quaddqn.runconfig import TrainConfig
 from quaddqn.train import Trainer, resume
 
 
-@pytest.mark.parametrize("average", [0.0, 0.9])
-def test_resumed_run_matches_an_uninterrupted_one(tmp_path, average):
-    straight = Trainer(tiny_config(320, policy_average=average), tmp_path / "straight", seed=3)
+def _dqn_keys(config, **dqn):
+    return replace(config, dqn=replace(config.dqn, **dqn))
+
+
+@pytest.mark.parametrize(
+    ("average", "priority"), [(0.0, 0.0), (0.9, 0.0), (0.0, 0.6)]
+)  # the policy: the online net, its average; a prioritized replay
+def test_resumed_run_matches_an_uninterrupted_one(tmp_path, average, priority):
+    def config(steps):
+        return _dqn_keys(tiny_config(steps, policy_average=average), priority_alpha=priority)
+
+    straight = Trainer(config(320), tmp_path / "straight", seed=3)
     straight.start()
     straight.run(progress=False)
+    if priority:  # the priorities moved off the new transitions' one value
+        assert len(np.unique(straight.memory.priorities)) > 10
 
-    first = Trainer(tiny_config(160, policy_average=average), tmp_path / "split", seed=3)
+    first = Trainer(config(160), tmp_path / "split", seed=3)
     first.start()
     first.run(progress=False)
     second = resume(tmp_path / "split", steps=320)
@@ -536,6 +548,7 @@ def test_a_short_training_s_numbers_stay_put(tmp_path):
         ("env", "frame_stack", 0, "must be >= 1, got 0"),
         ("dqn", "gamma", 1.5, "must be in [0, 1], got 1.5"),
         ("dqn", "precision", "fp16", "must be auto, fp32 or bf16, got 'fp16'"),
+        ("dqn", "priority_alpha", 1.5, "must be in [0, 1], got 1.5"),
         ("run", "num_envs", 0, "must be >= 1, got 0"),
         ("run", "threads", -1, "must be >= 0 (0: every usable core), got -1"),
     ],
@@ -546,3 +559,12 @@ def test_every_table_refuses_a_value_out_of_range_the_same_way(table, key, value
     with pytest.raises(QuaddqnError) as info:
         TrainConfig.from_dict({table: {key: value}}, source="my.toml")
     assert str(info.value) == f"my.toml: {table}.{key}: {rule}"
+
+
+def test_a_prioritized_replay_refuses_zone_shares_in_one_line():
+    from quaddqn.errors import QuaddqnError
+
+    both = {"dqn": {"priority_alpha": 0.5, "balance_zones": True}}
+    with pytest.raises(QuaddqnError) as info:
+        TrainConfig.from_dict(both, source="my.toml")
+    assert str(info.value).startswith("my.toml: dqn.priority_alpha: must be 0 with balance_zones")
