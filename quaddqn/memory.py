@@ -44,7 +44,7 @@ START, FINAL, HAS_ACTION, TERMINATED, TRUNCATED, DEMO = 1, 2, 4, 8, 16, 32
 _DONE = TERMINATED | TRUNCATED
 #: Draws of candidates before :meth:`ReplayMemory.sample` gives up finding complete transitions.
 _MAX_SAMPLE_ROUNDS = 64
-#: Added to a transition's absolute TD error for its priority: no transition is never drawn.
+#: Added to a transition's absolute TD error for its priority, so that every one can be drawn.
 PRIORITY_EPS = 1e-3
 
 
