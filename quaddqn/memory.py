@@ -321,8 +321,8 @@ class ReplayMemory:
         batch = self._gather(env, t)
         if self.prioritized:
             index = env * self.slots + t % self.slots
-            chance = self.priorities.reshape(-1)[index] / self.priorities.sum()
-            weight = (int(self.held.sum()) * chance) ** -self.priority_beta
+            # (N P(i))^-beta over the batch's largest: N and the priorities' sum cancel
+            weight = self.priorities.reshape(-1)[index] ** -self.priority_beta
             batch["index"] = index
             batch["weight"] = (weight / weight.max()).astype(np.float32)
         return batch
