@@ -391,15 +391,33 @@ def _checkpoint(path: Path | None) -> Path | None:
     is_flag=True,
     help="Also fly the reactive and random baselines on the same episodes; print a table of all.",
 )
+@click.option(
+    "--per-zone",
+    is_flag=True,
+    help="Fly --episodes in each zone of the list (each on the episodes `--zone Z` alone flies), "
+    "not a zone drawn at random per episode.",
+)
 def evaluate(
-    ckpt, policy, arena, zone, episodes, seed, json_path, record_dir, num_envs, epsilon, baselines
+    ckpt,
+    policy,
+    arena,
+    zone,
+    episodes,
+    seed,
+    json_path,
+    record_dir,
+    num_envs,
+    epsilon,
+    baselines,
+    per_zone,
 ) -> None:
     """Evaluate checkpoint CKPT (a .pt file or a run folder: its best.pt), or --policy, on
     held-out episodes."""
     import json
 
+    from quaddqn.arena import resolve_zones
     from quaddqn.bench import write_json
-    from quaddqn.evaluate import format_comparison, format_table, run_episodes, summarise
+    from quaddqn.evaluate import format_comparison, format_table, summarise
 
     if baselines and ckpt is None:
         raise QuaddqnError("--baselines: compares a checkpoint with the baselines; give CKPT")
@@ -408,33 +426,87 @@ def evaluate(
     if record_dir is not None:
         _writable(record_dir, "--record", folder=True)
     ckpt = _checkpoint(ckpt)
-    config, act, labels = _policy_from(ckpt, policy, arena, zone, seed)
-    if epsilon > 0:
-        act = epsilon_greedy(act, len(labels), epsilon, seed)
-    rows = run_episodes(config, act, episodes, seed=seed, num_envs=num_envs, record_dir=record_dir)
-    summary = {**summarise(rows), "epsilon": epsilon}
+    config, _, _ = _policy_from(ckpt, policy, arena, zone, seed)
+    flights = [(config.zone, record_dir)]
+    if per_zone:
+        labels = dict.fromkeys(label for label, _ in resolve_zones(config.arena, config.zone))
+        flights = [(z, None if record_dir is None else record_dir / _safe(z)) for z in labels]
+    names = ("network", "reactive", "random") if baselines else ("network",)
+    rows: dict[str, list[dict]] = {name: [] for name in names}
+    for zone_spec, record in flights:
+        flown = _fly(
+            ckpt,
+            policy,
+            config.arena,
+            zone_spec,
+            episodes,
+            seed,
+            num_envs,
+            epsilon,
+            record,
+            baselines,
+        )
+        for name in names:
+            rows[name] += flown[name]
+    summary = {**summarise(rows["network"]), "epsilon": epsilon}
     who = str(ckpt) if ckpt is not None else f"policy {policy}"
     noise = f", epsilon {epsilon:g}" if epsilon > 0 else ""
-    click.echo(f"{who} on {config.arena} zone {config.zone or 'default'}, seed {seed}{noise}")
+    each = f", {episodes} episodes each" if per_zone else ""
+    click.echo(f"{who} on {config.arena} zone {config.zone or 'default'}, seed {seed}{noise}{each}")
     click.echo(format_table(summary))
-    document = {**summary, "rows": rows}
+    document = {**summary, "rows": rows["network"]}
     if baselines:
-        import numpy as np
-
-        from quaddqn.policies import make_policy
-
-        table = {"network": summary}
-        for name in ("reactive", "random"):
-            baseline = make_policy(name, config, np.random.default_rng(seed))
-            table[name] = summarise(
-                run_episodes(config, baseline, episodes, seed=seed, num_envs=num_envs)
-            )
-        document["baselines"] = {name: table[name] for name in ("reactive", "random")}
-        click.echo(f"\nthe same {episodes} episodes, beside the baselines:")
-        click.echo(format_comparison(table))
+        table = {name: summarise(rows[name]) for name in names}
+        table["network"] = summary
+        document["baselines"] = {name: table[name] for name in names[1:]}
+        click.echo(
+            f"\nthe same {episodes} episodes{' a zone' if per_zone else ''}, beside the baselines:"
+        )
+        click.echo(format_comparison(_by_zone_and_policy(table)))
     if json_path is not None:
         write_json(json.loads(json.dumps(document, default=str)), json_path)
         click.echo(f"wrote {json_path}")
+
+
+def _fly(ckpt, policy, arena, zone, episodes, seed, num_envs, epsilon, record_dir, baselines):
+    """The episode rows of one ``quaddqn eval`` flight of ``zone``: ``network`` (the checkpoint or
+    ``--policy``), and with ``baselines`` the ``reactive`` and ``random`` policies on the same
+    episodes; every policy made afresh, so that a zone flies as it does alone."""
+    import numpy as np
+
+    from quaddqn.evaluate import run_episodes
+    from quaddqn.policies import make_policy
+
+    config, act, labels = _policy_from(ckpt, policy, arena, zone, seed)
+    if epsilon > 0:
+        act = epsilon_greedy(act, len(labels), epsilon, seed)
+    flown = {
+        "network": run_episodes(
+            config, act, episodes, seed=seed, num_envs=num_envs, record_dir=record_dir
+        )
+    }
+    for name in ("reactive", "random") if baselines else ():
+        baseline = make_policy(name, config, np.random.default_rng(seed))
+        flown[name] = run_episodes(config, baseline, episodes, seed=seed, num_envs=num_envs)
+    return flown
+
+
+def _by_zone_and_policy(table: dict[str, dict]) -> dict[str, dict]:
+    """Policy summaries as comparison rows: a row a policy, or, with zones, a row a zone and
+    policy (``D network``, ``D reactive``, ...) and the policies over every zone last."""
+    zones = list(next(iter(table.values())).get("by_zone", {}))
+    rows = {
+        f"{z} {name}": s["by_zone"][z]
+        for z in zones
+        for name, s in table.items()
+        if z in s.get("by_zone", {})
+    }
+    return rows | {(f"all {name}" if zones else name): s for name, s in table.items()}
+
+
+def _safe(zone: str) -> str:
+    """A zone label as a folder name (``fields:pillars`` -> ``fields_pillars``)."""
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in zone)
 
 
 @main.command()

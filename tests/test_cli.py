@@ -117,3 +117,30 @@ def test_eval_epsilon_is_reproducible_and_checked(tmp_path):
     assert outs[0] == outs[1] and outs[0]["epsilon"] == 0.5
     result = CliRunner().invoke(main, [*args, "--epsilon", "1.5"])
     assert result.exit_code == 2 and "--epsilon" in result.output
+
+
+def test_eval_per_zone_flies_each_zone_as_it_flies_alone(tmp_path):
+    import json
+
+    args = ["eval", "--policy", "straight", "--episodes", "2", "--num-envs", "2"]
+    both = tmp_path / "both.json"
+    result = CliRunner().invoke(main, [*args, "--zone", "A,B,B", "--per-zone", "--json", str(both)])
+    assert result.exit_code == 0, result.output
+    document = json.loads(both.read_text())
+    assert [r["zone"] for r in document["rows"]] == [
+        "A",
+        "A",
+        "B",
+        "B",
+    ]  # B named twice, flown once
+    assert set(document["by_zone"]) == {"A", "B"} and document["episodes"] == 4
+    for zone in ("A", "B"):
+        alone = tmp_path / f"{zone}.json"
+        result = CliRunner().invoke(main, [*args, "--zone", zone, "--json", str(alone)])
+        assert result.exit_code == 0, result.output
+        rows = json.loads(alone.read_text())["rows"]
+        assert [r for r in document["rows"] if r["zone"] == zone] == rows
+        assert (
+            document["by_zone"][zone]["success_rate"]
+            == json.loads(alone.read_text())["success_rate"]
+        )
