@@ -462,7 +462,7 @@ def evaluate(
         click.echo(
             f"\nthe same {episodes} episodes{' a zone' if per_zone else ''}, beside the baselines:"
         )
-        click.echo(format_comparison(_by_zone_and_policy(table)))
+        click.echo(format_comparison(table))
     if json_path is not None:
         write_json(json.loads(json.dumps(document, default=str)), json_path)
         click.echo(f"wrote {json_path}")
@@ -489,19 +489,6 @@ def _fly(ckpt, policy, arena, zone, episodes, seed, num_envs, epsilon, record_di
         baseline = make_policy(name, config, np.random.default_rng(seed))
         flown[name] = run_episodes(config, baseline, episodes, seed=seed, num_envs=num_envs)
     return flown
-
-
-def _by_zone_and_policy(table: dict[str, dict]) -> dict[str, dict]:
-    """Policy summaries as comparison rows: a row a policy, or, with zones, a row a zone and
-    policy (``D network``, ``D reactive``, ...) and the policies over every zone last."""
-    zones = list(next(iter(table.values())).get("by_zone", {}))
-    rows = {
-        f"{z} {name}": s["by_zone"][z]
-        for z in zones
-        for name, s in table.items()
-        if z in s.get("by_zone", {})
-    }
-    return rows | {(f"all {name}" if zones else name): s for name, s in table.items()}
 
 
 def _safe(zone: str) -> str:

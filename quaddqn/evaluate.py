@@ -220,8 +220,17 @@ def format_table(summary: dict) -> str:
 
 
 def format_comparison(summaries: dict[str, dict]) -> str:
-    """A table of several policies' summaries on the same episodes, a row each."""
-    return _table("policy", summaries)
+    """A table of several policies' summaries on the same episodes: a row a policy, or, where
+    the episodes span zones, a row a zone and policy (``D network``, ``D reactive``, ...) and
+    then each policy over every zone (``all network``, ...)."""
+    zones = list(next(iter(summaries.values())).get("by_zone", {}))
+    rows = {
+        f"{z} {name}": s["by_zone"][z]
+        for z in zones
+        for name, s in summaries.items()
+        if z in s.get("by_zone", {})
+    }
+    return _table("policy", rows | {(f"all {n}" if zones else n): s for n, s in summaries.items()})
 
 
 def _table(label: str, groups: dict[str, dict]) -> str:
