@@ -418,6 +418,7 @@ def evaluate(
     from quaddqn.arena import resolve_zones
     from quaddqn.bench import write_json
     from quaddqn.evaluate import format_comparison, format_table, summarise
+    from quaddqn.files import zone_tag
 
     if baselines and ckpt is None:
         raise QuaddqnError("--baselines: compares a checkpoint with the baselines; give CKPT")
@@ -430,7 +431,7 @@ def evaluate(
     flights = [(config.zone, record_dir)]
     if per_zone:
         labels = dict.fromkeys(label for label, _ in resolve_zones(config.arena, config.zone))
-        flights = [(z, None if record_dir is None else record_dir / _safe(z)) for z in labels]
+        flights = [(z, None if record_dir is None else record_dir / zone_tag(z)) for z in labels]
     names = ("network", "reactive", "random") if baselines else ("network",)
     rows: dict[str, list[dict]] = {name: [] for name in names}
     for zone_spec, record in flights:
@@ -489,11 +490,6 @@ def _fly(ckpt, policy, arena, zone, episodes, seed, num_envs, epsilon, record_di
         baseline = make_policy(name, config, np.random.default_rng(seed))
         flown[name] = run_episodes(config, baseline, episodes, seed=seed, num_envs=num_envs)
     return flown
-
-
-def _safe(zone: str) -> str:
-    """A zone label as a folder name (``fields:pillars`` -> ``fields_pillars``)."""
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in zone)
 
 
 @main.command()

@@ -88,6 +88,14 @@ def _umask() -> int:
     return mask
 
 
+def zone_tag(zone: str | None) -> str:
+    """A zone spec as part of a file or folder name: ``A,B`` -> ``AB``, ``fields:pillars`` ->
+    ``fields_pillars``, ``None`` (the arena's default zone) -> ``default``."""
+    if zone is None:
+        return "default"
+    return zone.replace(",", "").replace(" ", "").replace(":", "_")
+
+
 def csv_writer(handle: IO[str], columns: Iterable[str]) -> csv.DictWriter:
     """A ``DictWriter`` for ``columns`` that ends its lines with :data:`LINE_END` and ignores
     extra keys."""

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from quaddqn.errors import QuaddqnError
+from quaddqn.files import zone_tag
 
 
 @dataclass
@@ -32,9 +33,9 @@ class Plan:
     def default_run_dir(self) -> Path:
         """``runs/ARENA-ZONE-seedS-TIME``, as ``quaddqn train`` names a run without
         ``--run-dir``."""
-        zone_tag = (self.zone or "default").replace(",", "")
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        return Path("runs") / f"{Path(self.arena).stem}-{zone_tag}-seed{self.seed}-{stamp}"
+        tag = zone_tag(self.zone)
+        return Path("runs") / f"{Path(self.arena).stem}-{tag}-seed{self.seed}-{stamp}"
 
 
 def config_layers(config_files) -> tuple[list[tuple[str, dict]], object | None]:

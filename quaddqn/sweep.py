@@ -169,10 +169,6 @@ def _scalars(values: dict) -> dict:
     return {k: v for k, v in values.items() if isinstance(v, int | float | str) and v is not None}
 
 
-def zone_tag(zone: str) -> str:
-    return zone.replace(",", "").replace(" ", "")
-
-
 def eval_zones(trial: dict, run_dir: Path) -> list[str]:
     """The zones a trial is evaluated on: ``[eval] zones``, else the zone its (last phase's)
     config trained."""
@@ -219,7 +215,7 @@ def evaluate_trial(trial: dict, run_dir: Path) -> dict:
             summary = {**summarise(rows), "epsilon": 0.0}
             suffix = "" if name == "best" else "_latest"
             document = json.loads(json.dumps({**summary, "rows": rows}, default=str))
-            write_json(document, run_dir / f"eval_{zone_tag(zone)}{suffix}.json")
+            write_json(document, run_dir / f"eval_{files.zone_tag(zone)}{suffix}.json")
             out[zone][name] = {
                 k: summary[k] for k in ("episodes", "success_rate", "collision_rate")
             }
@@ -710,7 +706,7 @@ def curves(sweep: Sweep, out: Path, window: int = 50) -> Path | None:
                     parts.append(np.asarray(metrics["success"], dtype=np.float64))
         if parts:
             arena = trial["arena"] and Path(trial["arena"]).stem
-            zone = trial["zone"] and zone_tag(trial["zone"])
+            zone = trial["zone"] and files.zone_tag(trial["zone"])
             key = "-".join(p for p in (trial["variant"], arena, zone) if p)
             series.setdefault(key, []).append(np.concatenate(parts))
     if not series:

@@ -52,6 +52,7 @@ from typing import Any
 
 from quaddqn import config as configs
 from quaddqn.errors import where
+from quaddqn.files import zone_tag
 from quaddqn.seeds import EVAL_SEED_STRIDE, EVAL_SEEDS
 
 TABLES = ("sweep", "env", "dqn", "run", "curriculum", "variants", "eval")
@@ -271,17 +272,13 @@ def _curriculum(data: Any, here: Path, source: str, key: str) -> dict:
     return data
 
 
-def _zone_tag(zone: str | None) -> str:
-    return "default" if zone is None else zone.replace(",", "").replace(" ", "")
-
-
 def _trial(table, evaluation, out_dir, arena, zone, variant, seed, layers, chosen) -> dict:
     """One trial as plain data (it travels to a Ray worker and into ``sweep.json``)."""
     parts = [variant]
     if len(table.arenas) > 1:
         parts.append(Path(arena).stem)
     if len(table.zones) > 1 or zone is not None:
-        parts.append(_zone_tag(zone))
+        parts.append(zone_tag(zone))
     name = "-".join(parts + [f"seed{seed}"])
     return {
         "name": name,
