@@ -75,6 +75,7 @@ def test_the_generality_curriculum_keeps_the_rooms_family_out():
     assert walls.zone == "fields:slalom" and walls.steps < mixed.steps  # walls with gaps first
     assert walls.env == mixed.env == {"augment_mirror": True}
     assert general.env == {**_wobbles("D").env, "hfov_deg": 120.0}  # a wider camera throughout
+    assert general.dqn == {**_wobbles("D").dqn, "priority_alpha": 0.6}  # prioritized replay
 
 
 def test_a_copy_of_a_built_in_arena_has_no_built_in_curriculum(tmp_path):
