@@ -427,28 +427,22 @@ def evaluate(
     if record_dir is not None:
         _writable(record_dir, "--record", folder=True)
     ckpt = _checkpoint(ckpt)
-    config, _, _ = _policy_from(ckpt, policy, arena, zone, seed)
-    flights = [(config.zone, record_dir)]
-    if per_zone:
+    flights = [(arena, zone, record_dir)]
+    if per_zone:  # the zones the spec (or the checkpoint's own) names, each flown alone
+        config, _, _ = _policy_from(ckpt, policy, arena, zone, seed)
         labels = dict.fromkeys(label for label, _ in resolve_zones(config.arena, config.zone))
-        flights = [(z, None if record_dir is None else record_dir / zone_tag(z)) for z in labels]
+        flights = [(config.arena, z, record_dir and record_dir / zone_tag(z)) for z in labels]
     names = ("network", "reactive", "random") if baselines else ("network",)
     rows: dict[str, list[dict]] = {name: [] for name in names}
-    for zone_spec, record in flights:
-        flown = _fly(
-            ckpt,
-            policy,
-            config.arena,
-            zone_spec,
-            episodes,
-            seed,
-            num_envs,
-            epsilon,
-            record,
+    for flight_arena, flight_zone, record in flights:
+        flown_config, flown = _fly(
+            ckpt, policy, flight_arena, flight_zone, episodes, seed, num_envs, epsilon, record,
             baselines,
-        )
+        )  # fmt: skip
         for name in names:
             rows[name] += flown[name]
+    if not per_zone:
+        config = flown_config
     summary = {**summarise(rows["network"]), "epsilon": epsilon}
     who = str(ckpt) if ckpt is not None else f"policy {policy}"
     noise = f", epsilon {epsilon:g}" if epsilon > 0 else ""
@@ -470,9 +464,10 @@ def evaluate(
 
 
 def _fly(ckpt, policy, arena, zone, episodes, seed, num_envs, epsilon, record_dir, baselines):
-    """The episode rows of one ``quaddqn eval`` flight of ``zone``: ``network`` (the checkpoint or
-    ``--policy``), and with ``baselines`` the ``reactive`` and ``random`` policies on the same
-    episodes; every policy made afresh, so that a zone flies as it does alone."""
+    """The env config and the episode rows of one ``quaddqn eval`` flight of ``zone``:
+    ``network`` (the checkpoint or ``--policy``), and with ``baselines`` the ``reactive`` and
+    ``random`` policies on the same episodes; every policy made afresh, so that a zone flies as
+    it does alone."""
     import numpy as np
 
     from quaddqn.evaluate import run_episodes
@@ -489,7 +484,7 @@ def _fly(ckpt, policy, arena, zone, episodes, seed, num_envs, epsilon, record_di
     for name in ("reactive", "random") if baselines else ():
         baseline = make_policy(name, config, np.random.default_rng(seed))
         flown[name] = run_episodes(config, baseline, episodes, seed=seed, num_envs=num_envs)
-    return flown
+    return config, flown
 
 
 @main.command()

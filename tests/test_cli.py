@@ -127,20 +127,14 @@ def test_eval_per_zone_flies_each_zone_as_it_flies_alone(tmp_path):
     result = CliRunner().invoke(main, [*args, "--zone", "A,B,B", "--per-zone", "--json", str(both)])
     assert result.exit_code == 0, result.output
     document = json.loads(both.read_text())
-    assert [r["zone"] for r in document["rows"]] == [
-        "A",
-        "A",
-        "B",
-        "B",
-    ]  # B named twice, flown once
+    # B named twice is flown once
+    assert [r["zone"] for r in document["rows"]] == ["A", "A", "B", "B"]
     assert set(document["by_zone"]) == {"A", "B"} and document["episodes"] == 4
     for zone in ("A", "B"):
         alone = tmp_path / f"{zone}.json"
         result = CliRunner().invoke(main, [*args, "--zone", zone, "--json", str(alone)])
         assert result.exit_code == 0, result.output
-        rows = json.loads(alone.read_text())["rows"]
+        alone_document = json.loads(alone.read_text())
+        rows = alone_document["rows"]
         assert [r for r in document["rows"] if r["zone"] == zone] == rows
-        assert (
-            document["by_zone"][zone]["success_rate"]
-            == json.loads(alone.read_text())["success_rate"]
-        )
+        assert document["by_zone"][zone]["success_rate"] == alone_document["success_rate"]
