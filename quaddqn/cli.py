@@ -254,14 +254,20 @@ def train(
     default=None,
     help="cuda: a GPU a trial (default: the sweep file's, else cpu).",
 )
+@click.option(
+    "--variant",
+    "variants",
+    multiple=True,
+    help="Only this variant's trials (repeatable; default: every variant of the file).",
+)
 @click.option("--summary", is_flag=True, help="Only write the summary of the trials done.")
-def sweep(sweep_file, address, max_concurrent, resume, out, device, summary) -> None:
+def sweep(sweep_file, address, max_concurrent, resume, out, device, variants, summary) -> None:
     """Train the grid of SWEEP_FILE (seeds, variants, zones) as Ray Tune trials, then
     summarise it (quaddqn/sweepfile.py: the file's keys)."""
     from quaddqn import sweep as sweeps
     from quaddqn.sweepfile import load
 
-    loaded = load(sweep_file, device=device, out=out)
+    loaded = load(sweep_file, device=device, out=out, variants=variants)
     if not summary:
         result = sweeps.run_sweep(loaded, address, max_concurrent, resume, echo=click.echo)
     written = sweeps.summarise(loaded)
@@ -270,6 +276,7 @@ def sweep(sweep_file, address, max_concurrent, resume, out, device, summary) -> 
     if summary:
         return
     again = f"quaddqn sweep {sweep_file} --resume" + (f" --out {out}" if out is not None else "")
+    again += "".join(f" --variant {name}" for name in variants)
     if result["failed"]:
         name, why = result["failed"][0]
         raise QuaddqnError(

@@ -51,7 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from quaddqn import config as configs
-from quaddqn.errors import where
+from quaddqn.errors import QuaddqnError, where
 from quaddqn.files import zone_tag
 from quaddqn.seeds import EVAL_SEED_STRIDE, EVAL_SEEDS
 
@@ -151,10 +151,16 @@ class Sweep:
         return self.table.name or self.path.stem
 
 
-def load(path: Path, device: str | None = None, out: Path | None = None) -> Sweep:
+def load(
+    path: Path,
+    device: str | None = None,
+    out: Path | None = None,
+    variants: tuple[str, ...] = (),
+) -> Sweep:
     """Read and check the sweep file at ``path``; ``device`` (``--device``) replaces
-    ``[sweep] device``, ``out`` (``--out``) the sweep's folder. Every trial's config is
-    checked (:func:`quaddqn.jobs.plan`)."""
+    ``[sweep] device``, ``out`` (``--out``) the sweep's folder, ``variants`` (``--variant``)
+    keeps only those variants' trials. Every trial's config is checked
+    (:func:`quaddqn.jobs.plan`)."""
     path = Path(path)
     source = path.name
     data = configs.read_toml(path)
@@ -177,14 +183,20 @@ def load(path: Path, device: str | None = None, out: Path | None = None) -> Swee
     curriculum = None
     if "curriculum" in data:
         curriculum = _curriculum(data["curriculum"], here, source, "curriculum")
-    variants = data.get("variants", {}) or {"base": {}}
     trials: list[dict] = []
     parsed = {}
-    for name, raw in variants.items():
+    for name, raw in (data.get("variants", {}) or {"base": {}}).items():
         if not _name_ok(name):
             raise where(source, f"variants.{name}", "a variant's name: letters, digits, - or _")
         variant = configs.from_dict(Variant, raw, source, f"variants.{name}")
         parsed[name] = variant
+    for name in variants:
+        if name not in parsed:
+            raise QuaddqnError(
+                f"--variant: {source} has no variant {name!r} (its variants: {', '.join(parsed)})"
+            )
+    if variants:
+        parsed = {name: variant for name, variant in parsed.items() if name in variants}
     # --out, else [sweep] out, else runs/NAME; absolute (Ray Tune's storage must be)
     out_dir = Path(
         out if out is not None else table.out or Path("runs") / (table.name or path.stem)

@@ -4,10 +4,13 @@ the ablation scripts layer them over the protocol's phases; the sweep files
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+from quaddqn.arena import builtin_dir
+from quaddqn.curriculum import builtin, parse
 from quaddqn.runconfig import TrainConfig, load_config_file
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
@@ -17,13 +20,31 @@ ABLATIONS = sorted(p.stem for p in CONFIGS.glob("ablate_*.toml"))
 
 
 def layered(*names: str) -> TrainConfig:
-    layers = [(f"{name}.toml", load_config_file(CONFIGS / f"{name}.toml")) for name in names]
+    """The configs layered as ``--config`` layers them (a ``[curriculum]`` table apart)."""
+    layers = []
+    for name in names:
+        data = load_config_file(CONFIGS / f"{name}.toml")
+        if "curriculum" in data:
+            parse(data.pop("curriculum"), f"{name}.toml")
+        layers.append((f"{name}.toml", data))
     return TrainConfig.layered(layers, source=" + ".join(names))
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.toml")))
 def test_every_config_is_a_valid_layer(name):
     layered(name)
+
+
+def test_the_blocks_weighted_curriculum_is_the_built_in_one_but_its_zone_list():
+    general = builtin(builtin_dir() / "wobbles.toml", "general")
+    data = load_config_file(CONFIGS / "general_blocks2.toml")["curriculum"]
+    weighted = parse(data, "general_blocks2.toml")
+    mixed = general.phases[-1]
+    assert weighted.phases[-1].zone == mixed.zone.replace("blocks:goals", "blocks:goals," * 2)[:-1]
+    assert replace(weighted, description="", phases=weighted.phases[:-1]) == replace(
+        general, description="", phases=general.phases[:-1]
+    )
+    assert replace(weighted.phases[-1], zone=mixed.zone) == mixed
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in EXPERIMENTS.glob("*.toml")))

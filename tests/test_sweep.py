@@ -255,6 +255,29 @@ def test_a_bad_sweep_file_is_one_line_and_exit_2(tmp_path, text, message):
     assert not (tmp_path / "o").exists()
 
 
+def test_variant_keeps_only_the_variants_named(tmp_path):
+    write_config(tmp_path, steps=100)
+    path = tmp_path / "g.toml"
+    path.write_text(
+        '[sweep]\nconfig = ["tiny.toml"]\nseeds = [0, 1]\ncurriculum = false\n'
+        "[variants.plain]\n[variants.duel]\ndqn = { dueling = true }\n[variants.small]\n"
+        "run = { num_envs = 1 }\n"
+    )
+    whole = load(path, out=tmp_path / "o")
+    kept = load(path, out=tmp_path / "o", variants=("small", "duel"))
+    assert [t["name"] for t in kept.trials] == [
+        t["name"] for t in whole.trials if not t["name"].startswith("plain")
+    ]  # the file's order, each trial as the whole sweep plans it
+    assert kept.trials == [t for t in whole.trials if not t["name"].startswith("plain")]
+    result = run_bad(tmp_path, path.read_text(), "--variant", "duel", "--variant", "wide")
+    assert result.exit_code == 2, result.output
+    assert result.output.strip() == (
+        "quaddqn: error: --variant: bad.toml has no variant 'wide' "
+        "(its variants: plain, duel, small)"
+    )
+    assert not (tmp_path / "o").exists()
+
+
 def test_without_ray_sweep_says_how_to_install_it(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
     result = run_bad(tmp_path, '[sweep]\nconfig = ["tiny.toml"]\n')
