@@ -179,14 +179,14 @@ def test_the_shipped_checkpoint_evaluates_on_a_fresh_clone():
 
 
 def test_the_shipped_generalist_flies_a_family_it_never_trained_on():
-    """checkpoints/general-seed2.pt: the general curriculum's network, its 120-degree camera
+    """checkpoints/general-seed0.pt: the general curriculum's network, its 120-degree camera
     in its config, flies held-out rooms layouts as it is."""
     from pathlib import Path
 
     from quaddqn.agent import load_policy
     from quaddqn.evaluate import run_episodes
 
-    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "general-seed2.pt"
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "general-seed0.pt"
     assert shipped.stat().st_size < 8 * 1024**2
     config, act = load_policy(shipped, arena="fields", zone="rooms")
     assert (config.arena, config.zone, config.hfov_deg) == ("fields", "rooms", 120.0)

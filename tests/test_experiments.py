@@ -35,16 +35,17 @@ def test_every_config_is_a_valid_layer(name):
     layered(name)
 
 
-def test_the_blocks_weighted_curriculum_is_the_built_in_one_but_its_zone_list():
+def test_the_blocks_once_curriculum_is_the_built_in_one_but_its_zone_list():
     general = builtin(builtin_dir() / "wobbles.toml", "general")
-    data = load_config_file(CONFIGS / "general_blocks2.toml")["curriculum"]
-    weighted = parse(data, "general_blocks2.toml")
+    data = load_config_file(CONFIGS / "general_blocks1.toml")["curriculum"]
+    once = parse(data, "general_blocks1.toml")
     mixed = general.phases[-1]
-    assert weighted.phases[-1].zone == mixed.zone.replace("blocks:goals", "blocks:goals," * 2)[:-1]
-    assert replace(weighted, description="", phases=weighted.phases[:-1]) == replace(
+    assert mixed.zone.endswith(",blocks:goals,blocks:goals")
+    assert once.phases[-1].zone == mixed.zone.removesuffix(",blocks:goals")
+    assert replace(once, description="", phases=once.phases[:-1]) == replace(
         general, description="", phases=general.phases[:-1]
     )
-    assert replace(weighted.phases[-1], zone=mixed.zone) == mixed
+    assert replace(once.phases[-1], zone=mixed.zone) == mixed
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in EXPERIMENTS.glob("*.toml")))
