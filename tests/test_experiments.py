@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from quaddqn.arena import builtin_dir
-from quaddqn.curriculum import builtin, parse
+from quaddqn.curriculum import builtin, parse, plan
 from quaddqn.runconfig import TrainConfig, load_config_file
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
@@ -46,6 +46,18 @@ def test_the_blocks_once_curriculum_is_the_built_in_one_but_its_zone_list():
         general, description="", phases=general.phases[:-1]
     )
     assert replace(once.phases[-1], zone=mixed.zone) == mixed
+
+
+def test_the_mixed_phase_config_is_the_built_in_curriculum_s_last_phase():
+    """configs/general_mixed.toml, beside experiments/starts/, is the mixed phase as the
+    built-in general curriculum plans it for a one-thread trial."""
+    general = builtin(builtin_dir() / "wobbles.toml", "general")
+    planned = TrainConfig.layered(
+        [("planned", plan(general, [], {"run": {"threads": 1}})[-1].config)]
+    )
+    assert layered("general_mixed").to_dict() == planned.to_dict()
+    starts = sorted(p.name for p in (EXPERIMENTS / "starts").glob("*.pt"))
+    assert starts == [f"general-walls-seed{s}.pt" for s in range(3)]
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in EXPERIMENTS.glob("*.toml")))
