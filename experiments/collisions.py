@@ -12,7 +12,8 @@ a standing *box* or *cylinder*, or the zone's *wall*; its bearing is the angle b
 drone's heading and the direction to the obstacle's centre: under 45 deg it stood in the
 camera's view (90 deg wide), 45-90 deg beside the drone, 90 deg or more behind it (a mover
 that swept into the drone from the side). Prints one line a kind, and the share of the layouts'
-obstacles that move.
+obstacles that move; where the goals lie in more than one direction from the start (Blocks
+goals), the episodes and collisions by the goal's compass sector (45 deg each, 0 = +x, 90 = +y).
 """
 
 from __future__ import annotations
@@ -45,6 +46,12 @@ def classify(recording: Recording) -> tuple[str, float]:
     return ("mover" if moving else "box" if kind == KIND_BOX else "cylinder"), bearing
 
 
+def goal_sector(recording: Recording) -> int:
+    """The goal's direction from the start, to the nearest 45 deg (0 = +x, 90 = +y)."""
+    d = np.asarray(recording.goal, dtype=np.float64)[:2] - np.asarray(recording.positions[0])[:2]
+    return int(round(math.degrees(math.atan2(d[1], d[0])) / 45.0)) % 8 * 45
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("records", type=Path, help="a folder of `quaddqn eval --record`")
@@ -53,14 +60,17 @@ def main() -> None:
     if not paths:
         raise SystemExit(f"{args.records}: no recordings (*.npz)")
     kinds: dict[str, list[float]] = {}
+    by_sector: dict[int, list[str]] = {}
     obstacles = movers = 0
     for path in paths:
         recording = Recording.load(path)
         obstacles += len(recording.scene.boxes) + len(recording.scene.cylinders)
         movers += len(recording.scene.movers)
+        kind = ""
         if recording.end_reason == "collision":
             kind, bearing = classify(recording)
             kinds.setdefault(kind, []).append(bearing)
+        by_sector.setdefault(goal_sector(recording), []).append(kind)
     hits = sum(len(v) for v in kinds.values())
     print(
         f"{args.records}: {len(paths)} episodes, {hits} collisions; "
@@ -72,6 +82,12 @@ def main() -> None:
             f"  {kind:8s} {len(b):4d} ({100 * len(b) / hits:4.1f}%): bearing < 45 deg"
             f" {(b < 45).sum()}, 45-90 {((b >= 45) & (b < 90)).sum()}, >= 90 {(b >= 90).sum()}"
         )
+    if len(by_sector) > 1:
+        print("  by the goal's direction from the start:")
+        for sector, ends in sorted(by_sector.items()):
+            hit = [k for k in ends if k]
+            what = "".join(f", {k} {hit.count(k)}" for k in sorted(set(hit)))
+            print(f"    {sector:3d} deg: {len(ends):4d} episodes, {len(hit):3d} collisions{what}")
 
 
 if __name__ == "__main__":
