@@ -46,8 +46,11 @@ def classify(recording: Recording) -> tuple[str, float]:
     return ("mover" if moving else "box" if kind == KIND_BOX else "cylinder"), bearing
 
 
-def goal_sector(recording: Recording) -> int:
-    """The goal's direction from the start, to the nearest 45 deg (0 = +x, 90 = +y)."""
+def goal_sector(recording: Recording) -> int | None:
+    """The goal's direction from the start, to the nearest 45 deg (0 = +x, 90 = +y); None for
+    an episode without a goal (avoid only)."""
+    if recording.goal is None or np.size(recording.goal) < 2:
+        return None
     d = np.asarray(recording.goal, dtype=np.float64)[:2] - np.asarray(recording.positions[0])[:2]
     return int(round(math.degrees(math.atan2(d[1], d[0])) / 45.0)) % 8 * 45
 
@@ -60,7 +63,7 @@ def main() -> None:
     if not paths:
         raise SystemExit(f"{args.records}: no recordings (*.npz)")
     kinds: dict[str, list[float]] = {}
-    by_sector: dict[int, list[str]] = {}
+    by_sector: dict[int, list[str]] = {}  # the goal's sector: each episode's collision kind or ''
     obstacles = movers = 0
     for path in paths:
         recording = Recording.load(path)
@@ -70,7 +73,9 @@ def main() -> None:
         if recording.end_reason == "collision":
             kind, bearing = classify(recording)
             kinds.setdefault(kind, []).append(bearing)
-        by_sector.setdefault(goal_sector(recording), []).append(kind)
+        sector = goal_sector(recording)
+        if sector is not None:
+            by_sector.setdefault(sector, []).append(kind)
     hits = sum(len(v) for v in kinds.values())
     print(
         f"{args.records}: {len(paths)} episodes, {hits} collisions; "

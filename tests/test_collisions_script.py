@@ -22,3 +22,9 @@ def test_goal_sector_of_the_eight_blocks_goals(sector):
         goal = (30.0 + 20.0 * math.cos(a), 30.0 + 20.0 * math.sin(a), 1.5)
         recording = SimpleNamespace(goal=goal, positions=[start, (31.0, 30.0, 1.5)])
         assert collisions.goal_sector(recording) == sector
+
+
+def test_no_sector_without_a_goal():
+    # an avoid-only episode (Blocks avoid): no goal, so no direction to group it by
+    start = [(30.0, 30.0, 1.5)]
+    assert collisions.goal_sector(SimpleNamespace(goal=None, positions=start)) is None
