@@ -108,7 +108,7 @@ def run_trial(
         "variant": trial["variant"],
         "seed": trial["seed"],
         **totals(run_dir),
-        "session_s": time.perf_counter() - started,
+        "trial_s": time.perf_counter() - started,
         "evals": evaluate_trial(trial, run_dir),
     }
     files.write_text(
