@@ -22,6 +22,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from summarise import zone_successes  # noqa: E402
+
 
 def _pooled(run: Path) -> dict[int, dict]:
     """The run's confirmation.csv by episode: pooled validation and confirmation success."""
@@ -44,14 +47,7 @@ def _fly(candidate: Path, out: Path, zones: str, episodes: int, seed: int) -> di
     return json.loads(out.read_text())
 
 
-def pooled_zones(row: dict) -> list[float]:
-    """The per-zone pooled success of one confirmation.csv row (its ``success_<zone>``
-    columns; the overall ``success_rate`` and zones it did not fly left out)."""
-    out = []
-    for key, value in row.items():
-        if key.startswith("success_") and key != "success_rate" and value not in ("", "nan"):
-            out.append(float(value))
-    return out
+pooled_zones = zone_successes  # the per-zone pooled success of a confirmation.csv row
 
 
 def table(run: Path, zones: list[str], seed: int, fly) -> str:

@@ -86,11 +86,7 @@ def best_picks(folder: Path) -> dict[str, dict]:
         chosen = [r for r in confirmed if r["chosen"] == "1"] or picked
         if chosen:
             pick = chosen[-1]
-            zones = [
-                float(v)
-                for k, v in pick.items()
-                if k.startswith("success_") and k != "success_rate" and v
-            ]
+            zones = zone_successes(pick)
             out[phase] = {
                 "episode": int(pick["episode"]),
                 "success": float(pick["success_rate"]),
@@ -100,6 +96,16 @@ def best_picks(folder: Path) -> dict[str, dict]:
                 "confirmed": len(confirmed),
             }
     return out
+
+
+def zone_successes(row: dict) -> list[float]:
+    """The per-zone success of one validation.csv or confirmation.csv row (its
+    ``success_<zone>`` columns; the overall ``success_rate`` and zones it did not fly left out)."""
+    return [
+        float(value)
+        for key, value in row.items()
+        if key.startswith("success_") and key != "success_rate" and value not in ("", "nan")
+    ]
 
 
 def _csv_rows(path: Path) -> list[dict]:
