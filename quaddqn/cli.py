@@ -404,6 +404,13 @@ def _checkpoint(path: Path | None) -> Path | None:
     help="Fly --episodes in each zone of the list (each on the episodes `--zone Z` alone flies), "
     "not a zone drawn at random per episode.",
 )
+@click.option(
+    "--threads",
+    type=click.IntRange(min=1),
+    default=None,
+    help="torch and Numba threads (default: every core this process may use); 1 for "
+    "evaluations side by side.",
+)
 def evaluate(
     ckpt,
     policy,
@@ -417,6 +424,7 @@ def evaluate(
     epsilon,
     baselines,
     per_zone,
+    threads,
 ) -> None:
     """Evaluate checkpoint CKPT (a .pt file or a run folder: its best.pt), or --policy, on
     held-out episodes."""
@@ -434,6 +442,12 @@ def evaluate(
     if record_dir is not None:
         _writable(record_dir, "--record", folder=True)
     ckpt = _checkpoint(ckpt)
+    if threads is not None:
+        import numba
+
+        from quaddqn.train import set_threads
+
+        set_threads(threads, min(threads, numba.config.NUMBA_NUM_THREADS))
     flights = [(arena, zone, record_dir)]
     if per_zone:  # the zones the spec (or the checkpoint's own) names, each flown alone
         config, _, _ = _policy_from(ckpt, policy, arena, zone, seed)

@@ -31,7 +31,7 @@ from torch import nn
 
 from quaddqn import config as configs
 from quaddqn.errors import where
-from quaddqn.schedules import epsilon_greedy
+from quaddqn.schedules import epsilon_greedy, linear_decay
 
 #: Convolutions of the trunk: (out channels, kernel, stride).
 CONV_LAYERS = ((32, 8, 4), (64, 4, 2), (64, 3, 1), (64, 3, 1))
@@ -197,6 +197,10 @@ class DQNConfig:
     """
 
     lr: float = 1e-4  # Adam learning rate
+    # if set: the learning rate falls linearly from lr to lr_end over lr_decay_steps env steps,
+    # then stays there (annealed, so the late networks move less); unset: lr all run
+    lr_end: float | None = None
+    lr_decay_steps: int = 0
     adam_eps: float = 1.5e-4
     gamma: float = 0.99
     batch_size: int = 32
@@ -263,6 +267,16 @@ class DQNConfig:
             self,
             [
                 (self.lr > 0, "lr", "> 0"),
+                (
+                    self.lr_end is None or 0 < self.lr_end <= self.lr,
+                    "lr_end",
+                    "in (0, lr] (the rate it anneals to)",
+                ),
+                (
+                    self.lr_end is None or self.lr_decay_steps >= 1,
+                    "lr_decay_steps",
+                    ">= 1 with lr_end (the env steps it anneals over)",
+                ),
                 (self.adam_eps > 0, "adam_eps", "> 0"),
                 (0.0 <= self.gamma <= 1.0, "gamma", "in [0, 1]"),
                 (self.batch_size >= 1, "batch_size", ">= 1"),
@@ -302,6 +316,12 @@ class DQNConfig:
         if self.eps_fraction is not None and total_steps:
             return int(round(self.eps_fraction * total_steps))
         return self.eps_decay_steps
+
+    def learning_rate(self, global_step: int) -> float:
+        """Adam's learning rate at ``global_step``: ``lr``, or its anneal to ``lr_end``."""
+        if self.lr_end is None:
+            return self.lr
+        return linear_decay(global_step, self.lr, self.lr_end, self.lr_decay_steps)
 
     def to_dict(self) -> dict[str, Any]:
         """The config as plain types (for TOML, JSON and checkpoints)."""
@@ -451,6 +471,12 @@ class DQNLearner:
             return self.q_values(obs).argmax(axis=1)
 
         return epsilon_greedy(greedy, len(obs["depth"]), self.n_actions, epsilon, rng)
+
+    def set_learning_rate(self, lr: float) -> None:
+        """Adam's step size from now on (the trainer sets it from :meth:`DQNConfig.learning_rate`
+        before each round of updates, so a resumed run continues the schedule)."""
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
 
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         """One gradient step on a batch from the replay memory; returns ``td_loss`` and

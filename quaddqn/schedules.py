@@ -9,9 +9,10 @@ from __future__ import annotations
 import numpy as np
 
 
-def linear_epsilon(global_step: int, start: float, end: float, decay_steps: int) -> float:
-    """Exploration rate at ``global_step``: ``start`` falling linearly to ``end`` over
-    ``decay_steps`` env steps, then held at ``end``. ``decay_steps <= 0`` means ``end`` at once.
+def linear_decay(global_step: int, start: float, end: float, decay_steps: int) -> float:
+    """A rate at ``global_step`` (epsilon, the learning rate): ``start`` falling linearly to
+    ``end`` over ``decay_steps`` env steps, then held at ``end``. ``decay_steps <= 0`` means
+    ``end`` at once.
     """
     if decay_steps <= 0 or global_step >= decay_steps:
         return float(end)

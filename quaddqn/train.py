@@ -70,7 +70,7 @@ from quaddqn.runfiles import (
     csv_header,
     truncate_rows,
 )
-from quaddqn.schedules import crossings, linear_epsilon
+from quaddqn.schedules import crossings, linear_decay
 from quaddqn.selection import STOP_CHECK_COLUMNS, Selector
 
 logger = logging.getLogger(__name__)
@@ -218,7 +218,7 @@ class Trainer:
         """Exploration rate now (a function of the absolute step counter)."""
         cfg = self.config.dqn
         total = self.config.run.steps or None
-        return linear_epsilon(
+        return linear_decay(
             self.global_step, cfg.eps_start, cfg.eps_end, cfg.epsilon_decay_steps(total)
         )
 
@@ -269,6 +269,7 @@ class Trainer:
         before = self.global_step
         self.global_step += n
         if self.global_step > cfg.learning_starts:
+            self.learner.set_learning_rate(cfg.learning_rate(self.global_step))
             for _ in range(crossings(before, self.global_step, cfg.train_freq)):
                 for _ in range(cfg.gradient_steps):
                     batch = self.memory.sample(cfg.batch_size, self.rng, self.replay_shares())

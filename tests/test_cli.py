@@ -138,3 +138,26 @@ def test_eval_per_zone_flies_each_zone_as_it_flies_alone(tmp_path):
         rows = alone_document["rows"]
         assert [r for r in document["rows"] if r["zone"] == zone] == rows
         assert document["by_zone"][zone]["success_rate"] == alone_document["success_rate"]
+
+
+def test_eval_threads_sets_the_cores_and_leaves_the_episodes_as_they_were(tmp_path):
+    import json
+
+    import numba
+    import torch
+
+    args = ["eval", "--policy", "reactive", "--zone", "A", "--episodes", "2", "--num-envs", "2"]
+    before = torch.get_num_threads(), numba.get_num_threads()
+    try:
+        plain, one = tmp_path / "plain.json", tmp_path / "one.json"
+        result = CliRunner().invoke(main, [*args, "--json", str(plain)])
+        assert result.exit_code == 0, result.output
+        result = CliRunner().invoke(main, [*args, "--threads", "1", "--json", str(one)])
+        assert result.exit_code == 0, result.output
+        assert torch.get_num_threads() == 1 and numba.get_num_threads() == 1
+        assert json.loads(one.read_text())["rows"] == json.loads(plain.read_text())["rows"]
+        result = CliRunner().invoke(main, [*args, "--threads", "0"])
+        assert result.exit_code == 2 and "--threads" in result.output
+    finally:
+        torch.set_num_threads(before[0])
+        numba.set_num_threads(before[1])

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 from functools import partial
 
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
+from conftest import assert_resumes_exactly, tiny_config
 from torch import nn
 
 from quaddqn.checkpoint import load_checkpoint, save_checkpoint
@@ -23,7 +25,8 @@ from quaddqn.dqn import (
 )
 from quaddqn.errors import QuaddqnError
 from quaddqn.memory import ReplayMemory
-from quaddqn.schedules import crossings, episode_max_steps, linear_epsilon
+from quaddqn.schedules import crossings, episode_max_steps, linear_decay
+from quaddqn.train import Trainer
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -496,12 +499,42 @@ def test_same_seed_same_network_regardless_of_global_rng():
         assert torch.equal(pa, pb)
 
 
-def test_linear_epsilon_at_given_steps():
-    assert linear_epsilon(0, 1.0, 0.1, 1000) == 1.0
-    assert linear_epsilon(500, 1.0, 0.1, 1000) == pytest.approx(0.55)
-    assert linear_epsilon(1000, 1.0, 0.1, 1000) == pytest.approx(0.1)
-    assert linear_epsilon(10**9, 1.0, 0.1, 1000) == pytest.approx(0.1)
-    assert linear_epsilon(5, 1.0, 0.1, 0) == pytest.approx(0.1)
+def test_linear_decay_at_given_steps():
+    assert linear_decay(0, 1.0, 0.1, 1000) == 1.0
+    assert linear_decay(500, 1.0, 0.1, 1000) == pytest.approx(0.55)
+    assert linear_decay(1000, 1.0, 0.1, 1000) == pytest.approx(0.1)
+    assert linear_decay(10**9, 1.0, 0.1, 1000) == pytest.approx(0.1)
+    assert linear_decay(5, 1.0, 0.1, 0) == pytest.approx(0.1)
+
+
+def test_the_learning_rate_anneals_linearly_and_holds():
+    config = DQNConfig(lr=1e-4, lr_end=1e-5, lr_decay_steps=60_000)
+    assert config.learning_rate(0) == pytest.approx(1e-4)
+    assert config.learning_rate(30_000) == pytest.approx(5.5e-5)
+    assert config.learning_rate(60_000) == pytest.approx(1e-5)
+    assert config.learning_rate(10**7) == pytest.approx(1e-5)
+    assert DQNConfig(lr=3e-4).learning_rate(10**7) == 3e-4  # unset: the rate all run
+    assert DQNConfig.from_dict(config.to_dict()) == config
+    with pytest.raises(QuaddqnError, match=r"lr_end: must be in \(0, lr\]"):
+        DQNConfig(lr=1e-4, lr_end=2e-4, lr_decay_steps=10)
+    with pytest.raises(QuaddqnError, match=r"lr_decay_steps: must be >= 1 with lr_end"):
+        DQNConfig(lr_end=1e-5)
+
+
+def test_a_run_anneals_adam_s_rate_and_resumes_on_the_schedule(tmp_path):
+    def annealed(steps: int):
+        config = tiny_config(steps)
+        return replace(config, dqn=replace(config.dqn, lr_end=1e-5, lr_decay_steps=300))
+
+    trainer = assert_resumes_exactly(annealed, 400, tmp_path, seed=5)
+    (group,) = trainer.learner.optimizer.param_groups
+    assert group["lr"] == pytest.approx(1e-5)  # past lr_decay_steps: held at lr_end
+    midway = Trainer(annealed(150), tmp_path / "midway", seed=5)
+    midway.start()
+    midway.run(progress=False)
+    (group,) = midway.learner.optimizer.param_groups
+    lr = midway.config.dqn.lr
+    assert group["lr"] == pytest.approx(lr + 150 / 300 * (1e-5 - lr))  # half way down
 
 
 def test_episode_length_curriculum():
