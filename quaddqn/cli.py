@@ -443,11 +443,9 @@ def evaluate(
         _writable(record_dir, "--record", folder=True)
     ckpt = _checkpoint(ckpt)
     if threads is not None:
-        import numba
-
         from quaddqn.train import set_threads
 
-        set_threads(threads, min(threads, numba.config.NUMBA_NUM_THREADS))
+        set_threads(threads, threads)
     flights = [(arena, zone, record_dir)]
     if per_zone:  # the zones the spec (or the checkpoint's own) names, each flown alone
         config, _, _ = _policy_from(ckpt, policy, arena, zone, seed)

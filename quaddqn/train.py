@@ -269,7 +269,8 @@ class Trainer:
         before = self.global_step
         self.global_step += n
         if self.global_step > cfg.learning_starts:
-            self.learner.set_learning_rate(cfg.learning_rate(self.global_step))
+            if cfg.lr_end is not None:
+                self.learner.set_learning_rate(cfg.learning_rate(self.global_step))
             for _ in range(crossings(before, self.global_step, cfg.train_freq)):
                 for _ in range(cfg.gradient_steps):
                     batch = self.memory.sample(cfg.batch_size, self.rng, self.replay_shares())
@@ -594,17 +595,18 @@ def failure_shares(zones: list[str], by_zone: dict[str, dict], focus: float) -> 
 
 def set_threads(torch_threads: int, numba_threads: int | None = None) -> None:
     """Run torch on ``torch_threads`` threads, for good, and Numba's kernels on
-    ``numba_threads``. Numba's OpenMP threading layer, when it starts (at the first parallel
-    kernel), resets OpenMP's thread count, torch's included, to the number of cores: without
-    starting it first, a fresh process trained on 2 torch threads whatever it asked for, and its
-    numbers differed in the last bits from a second run in the same process."""
+    ``numba_threads`` (at most Numba's own limit). Numba's OpenMP threading layer, when it
+    starts (at the first parallel kernel), resets OpenMP's thread count, torch's included, to
+    the number of cores: without starting it first, a fresh process trained on 2 torch threads
+    whatever it asked for, and its numbers differed in the last bits from a second run in the
+    same process."""
     import numba
     from numba.np.ufunc import parallel
 
     parallel._launch_threads()
     torch.set_num_threads(torch_threads)
     if numba_threads is not None:
-        numba.set_num_threads(numba_threads)
+        numba.set_num_threads(min(numba_threads, numba.config.NUMBA_NUM_THREADS))
 
 
 def _finite_weights(network: torch.nn.Module) -> bool:
