@@ -31,7 +31,7 @@ from quaddqn.dqn import DQNConfig
 from quaddqn.env import NavConfig, QuadNavEnv
 from quaddqn.evaluate import run_episodes, summarise
 from quaddqn.runconfig import INIT_EPS_START, TrainConfig
-from quaddqn.sb3 import greedy_policy, make_dqn, set_epsilon
+from quaddqn.sb3 import greedy_policy, make_dqn, set_epsilon, set_learning_rate
 
 CONFIGS = Path(__file__).resolve().parent / "configs"
 STEP_CAP = 10**7  # env steps a phase may take at most; the episode budget ends it first
@@ -80,10 +80,12 @@ def main() -> int:
 
     pre, pre_cfg = new_model("wobbles_AB", "A,B", args.seed)
     set_epsilon(pre, pre_cfg.eps_start, pre_cfg.eps_end, pre_cfg.eps_decay_steps, STEP_CAP)
+    set_learning_rate(pre, pre_cfg, STEP_CAP)
     report = {"AB": phase(pre, "A,B", args.pre_episodes)}
     main_model, d_cfg = new_model("wobbles_D", "D", args.seed + 1)
     main_model.policy.load_state_dict(pre.policy.state_dict())  # online and target
     set_epsilon(main_model, INIT_EPS_START, d_cfg.eps_end, d_cfg.eps_decay_steps, STEP_CAP)
+    set_learning_rate(main_model, d_cfg, STEP_CAP)
     report["D"] = phase(main_model, "D", args.d_episodes)
     main_model.save(args.out / "sb3_D.zip")
 

@@ -5,8 +5,9 @@ buffer; everything else is mapped from a :class:`~quaddqn.dqn.DQNConfig`: the ne
 :class:`~quaddqn.dqn.QNetwork` trunk and dense layer as SB3's features extractor, SB3's linear
 head on top: the same shape, the same parameter count), learning rate and Adam epsilon, batch,
 memory, learning starts, updates per env step, target interval, n-step returns, gamma, gradient
-clipping, and the linear epsilon schedule. SB3 always uses the Huber loss, and its n-step
-returns do not support Dict observations (SB3 2.9), so its targets are one-step with this env.
+clipping, and the linear epsilon and learning-rate schedules. SB3 always uses the Huber loss,
+and its n-step returns do not support Dict observations (SB3 2.9), so its targets are one-step
+with this env.
 
 ``pip install stable-baselines3`` (the ``peers`` extra) first.
 """
@@ -72,6 +73,7 @@ def make_dqn(env: VecEnv, config: DQNConfig, seed: int, device: str = "cpu") -> 
         seed=seed,
     )
     set_epsilon(model, config.eps_start, config.eps_end, config.eps_decay_steps, 10**9)
+    set_learning_rate(model, config, 10**9)
     return model
 
 
@@ -82,6 +84,17 @@ def set_epsilon(model: DQN, start: float, end: float, decay_steps: int, budget_s
     model.exploration_initial_eps, model.exploration_final_eps = start, end
     model.exploration_fraction = fraction
     model.exploration_schedule = LinearSchedule(start, end, fraction)
+
+
+def set_learning_rate(model: DQN, config: DQNConfig, budget_steps: int) -> None:
+    """Adam's rate of the next ``model.learn(budget_steps, ...)`` call: ``config.lr``, or its
+    linear anneal to ``config.lr_end`` over ``config.lr_decay_steps`` env steps
+    (:meth:`DQNConfig.learning_rate`), in SB3's progress over that call's budget."""
+    if config.lr_end is None:
+        model.lr_schedule = LinearSchedule(config.lr, config.lr, 1.0)
+        return
+    fraction = min(1.0, config.lr_decay_steps / max(budget_steps, 1))
+    model.lr_schedule = LinearSchedule(config.lr, config.lr_end, fraction)
 
 
 def greedy_policy(model: DQN):

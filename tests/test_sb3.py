@@ -7,10 +7,11 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+from stable_baselines3.common.logger import configure  # noqa: E402
 
 from quaddqn.dqn import DQNConfig, QNetwork  # noqa: E402
 from quaddqn.env import QuadNavEnv  # noqa: E402
-from quaddqn.sb3 import make_dqn, set_epsilon  # noqa: E402
+from quaddqn.sb3 import make_dqn, set_epsilon, set_learning_rate  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -48,3 +49,18 @@ def test_epsilon_schedule_over_env_steps(vec_env):
     assert model.exploration_schedule(1.0) == pytest.approx(0.3)
     assert model.exploration_schedule(1.0 - 500 / 10_000) == pytest.approx(0.175)
     assert model.exploration_schedule(0.5) == pytest.approx(0.05)
+
+
+def test_learning_rate_schedule_over_env_steps(vec_env):
+    config = DQNConfig(hidden=32, buffer_size=100, lr=1e-4, lr_end=1e-5, lr_decay_steps=2_000)
+    model = make_dqn(vec_env, DQNConfig(hidden=32, buffer_size=100, lr=1e-4), seed=0)
+    assert model.lr_schedule(1.0) == pytest.approx(1e-4)  # no anneal: the rate stays
+    assert model.lr_schedule(0.0) == pytest.approx(1e-4)
+    set_learning_rate(model, config, budget_steps=10_000)
+    for step in (0, 500, 1_000, 2_000, 5_000):
+        progress_remaining = 1.0 - step / 10_000
+        assert model.lr_schedule(progress_remaining) == pytest.approx(config.learning_rate(step))
+    model.set_logger(configure(None, []))  # learn() sets one; the update records the rate
+    model._current_progress_remaining = 1.0 - 1_000 / 10_000
+    model._update_learning_rate(model.policy.optimizer)  # what SB3 does before each update
+    assert model.policy.optimizer.param_groups[0]["lr"] == pytest.approx(5.5e-5)
