@@ -80,7 +80,7 @@ def make_dqn(env: VecEnv, config: DQNConfig, seed: int, device: str = "cpu") -> 
 def set_epsilon(model: DQN, start: float, end: float, decay_steps: int, budget_steps: int) -> None:
     """Epsilon falls linearly from ``start`` to ``end`` over ``decay_steps`` env steps of the
     next ``model.learn(budget_steps, ...)`` call (SB3 counts progress in that call's budget)."""
-    fraction = min(1.0, decay_steps / max(budget_steps, 1))
+    fraction = _fraction(decay_steps, budget_steps)
     model.exploration_initial_eps, model.exploration_final_eps = start, end
     model.exploration_fraction = fraction
     model.exploration_schedule = LinearSchedule(start, end, fraction)
@@ -90,11 +90,16 @@ def set_learning_rate(model: DQN, config: DQNConfig, budget_steps: int) -> None:
     """Adam's rate of the next ``model.learn(budget_steps, ...)`` call: ``config.lr``, or its
     linear anneal to ``config.lr_end`` over ``config.lr_decay_steps`` env steps
     (:meth:`DQNConfig.learning_rate`), in SB3's progress over that call's budget."""
-    if config.lr_end is None:
+    if config.lr_end is None:  # constant (SB3's LinearSchedule divides by its fraction)
         model.lr_schedule = LinearSchedule(config.lr, config.lr, 1.0)
         return
-    fraction = min(1.0, config.lr_decay_steps / max(budget_steps, 1))
+    fraction = _fraction(config.lr_decay_steps, budget_steps)
     model.lr_schedule = LinearSchedule(config.lr, config.lr_end, fraction)
+
+
+def _fraction(decay_steps: int, budget_steps: int) -> float:
+    """The share of a ``learn(budget_steps)`` call's progress that ``decay_steps`` env steps are."""
+    return min(1.0, decay_steps / max(budget_steps, 1))
 
 
 def greedy_policy(model: DQN):
