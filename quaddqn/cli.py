@@ -312,8 +312,7 @@ def _policy_from(
         config = NavConfig.from_dict({**NavConfig().to_dict(), **overrides})
         act = make_policy(policy, config, np.random.default_rng(seed))
     actions = ACTION_SETS[config.action_set]
-    labels = [f"{v:+g} {actions.unit}" for v in actions.values_deg]
-    return config, act, labels
+    return config, act, actions.labels()
 
 
 def epsilon_greedy(act, n_actions: int, epsilon: float, seed: int):

@@ -3,16 +3,19 @@
 Description
     The drone flies at a constant forward speed and altitude under its stochastic cascaded PID
     flight controller; each action picks a yaw rate (Blocks, the paper's default) or a roll
-    (Wobbles). One step lasts ``control_period_s`` (default 0.2 s): the action becomes setpoints,
-    the physics runs ``physics_hz * control_period_s`` substeps with a collision check at each,
-    and the camera renders one depth frame. :class:`NavVectorEnv` steps N drones in one jitted
-    pass; :class:`QuadNavEnv` is its N = 1 Gymnasium view.
+    (Wobbles), and in ``yaw5_slow`` the speed too. One step lasts ``control_period_s`` (default
+    0.2 s): the action becomes setpoints, the physics runs ``physics_hz * control_period_s``
+    substeps with a collision check at each, and the camera renders one depth frame.
+    :class:`NavVectorEnv` steps N drones in one jitted pass; :class:`QuadNavEnv` is its N = 1
+    Gymnasium view.
 
 Action space
     ``Discrete(n)``: index into the action set. ``yaw5`` (default): yaw rates
     (-40, -20, 0, 20, 40) deg/s; ``paper_yaw5``: the paper's (-10, -5, 0, 5, 10) deg/s; ``roll3``:
-    rolls (-15, 0, 15) deg. At 2 m/s, 40 deg/s turns on a 2.9 m radius and 15 deg of roll on a
-    1.5 m radius; the paper's 10 deg/s needs 11.5 m, too wide for its own arenas at this speed.
+    rolls (-15, 0, 15) deg; ``yaw5_slow``: ``Discrete(10)``, yaw5's rates at the forward speed,
+    then each at half of it (the drone can slow down). At 2 m/s, 40 deg/s turns on a 2.9 m
+    radius and 15 deg of roll on a 1.5 m radius; the paper's 10 deg/s needs 11.5 m, too wide
+    for its own arenas at this speed.
 
 Observation space
     ``Dict``:
@@ -86,17 +89,58 @@ END_NON_FINITE = str(REASONS[R_NON_FINITE])
 
 @dataclass(frozen=True)
 class ActionSet:
-    """Discrete commands: a flight-controller mode and its values (deg/s or deg)."""
+    """Discrete commands: a flight-controller mode and its values (deg/s or deg), each flown at
+    ``speeds[k]`` times the task's ``forward_speed_m_s`` (no ``speeds``: every one at full
+    speed)."""
 
     mode: int
     values_deg: tuple[float, ...]
     unit: str
+    speeds: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.speeds and len(self.speeds) != len(self.values_deg):
+            raise ValueError("an action set needs one speed a command, or none")
+
+    @property
+    def speed_scales(self) -> np.ndarray:
+        """Each action's share of the forward speed, ``(n,)`` float64."""
+        return np.array(self.speeds or (1.0,) * len(self.values_deg), dtype=float)
+
+    @property
+    def full_speed(self) -> np.ndarray:
+        """The indices of the actions flown at the full forward speed (the map-reading
+        baselines fly these alone)."""
+        return np.flatnonzero(self.speed_scales == 1.0)
+
+    def labels(self) -> list[str]:
+        """One label an action: ``+20 deg/s``, with ``at 0.5x speed`` where it slows the drone."""
+        return [
+            f"{v:+g} {self.unit}" + ("" if s == 1.0 else f" at {s:g}x speed")
+            for v, s in zip(self.values_deg, self.speed_scales, strict=True)
+        ]
+
+    def init_map(self, other: ActionSet) -> list[int] | None:
+        """For each of these actions, the action of ``other`` with the same mode and command
+        (the full-speed one where ``other`` flies it at several speeds): how a network of
+        ``other``'s actions hands its Q-values on to this set's. None if one has no match."""
+        if other.mode != self.mode:
+            return None
+        first = {}
+        for k in other.full_speed.tolist() + list(range(len(other.values_deg))):
+            first.setdefault(other.values_deg[k], k)
+        chosen = [first.get(v) for v in self.values_deg]
+        return None if None in chosen else chosen
 
 
+_YAW5 = (-40.0, -20.0, 0.0, 20.0, 40.0)
 ACTION_SETS = {
-    "yaw5": ActionSet(control.MODE_YAW_RATE, (-40.0, -20.0, 0.0, 20.0, 40.0), "deg/s"),
+    "yaw5": ActionSet(control.MODE_YAW_RATE, _YAW5, "deg/s"),
     "paper_yaw5": ActionSet(control.MODE_YAW_RATE, (-10.0, -5.0, 0.0, 5.0, 10.0), "deg/s"),
     "roll3": ActionSet(control.MODE_ROLL, (-15.0, 0.0, 15.0), "deg"),
+    # yaw5's rates at the full forward speed, then each at half of it: a drone that can slow
+    # down for a mover or a tight turn (at 1 m/s, 40 deg/s turns on a 1.4 m radius).
+    "yaw5_slow": ActionSet(control.MODE_YAW_RATE, _YAW5 * 2, "deg/s", (1.0,) * 5 + (0.5,) * 5),
 }
 ENCODINGS = stepping.ENCODINGS
 DRONES = {"generic": "GENERIC", "crazyflie": "CRAZYFLIE"}
@@ -270,6 +314,7 @@ class NavSimulator:
         ]
         self.actions = ACTION_SETS[config.action_set]
         self.action_values = np.radians(np.array(self.actions.values_deg))
+        self.action_speeds = config.forward_speed_m_s * self.actions.speed_scales
         self.max_command = float(np.max(np.abs(self.action_values)))
         mb = max(z.capacity()[0] for z in self.zones)
         mc = max(z.capacity()[1] for z in self.zones)
@@ -413,7 +458,7 @@ class NavSimulator:
         ok = stepping.commands(
             a,
             self.action_values,
-            self.config.forward_speed_m_s,
+            self.action_speeds,
             self.altitude,
             self.state,
             self.setpoints,

@@ -2,12 +2,12 @@
 
 :class:`PlannerPolicy` is a privileged baseline. It does not look at the depth image; it reads
 the simulator's layout and each drone's pose, and every control step it searches the yaw-rate
-commands of the next few seconds on a unicycle model of the drone (constant forward speed, the
-commanded yaw rate): every sequence of ``segments`` actions, each held ``hold`` control steps,
-is flown on the layout's occupancy grid (obstacles grown by the drone's radius and
-``margin_m``), and the first action of the best sequence is taken. Best is the one that stays
-clear longest, then the one that ends nearest the next waypoint along the real path (the
-geodesic distance field of :mod:`quaddqn.geodesic`).
+commands of the next few seconds (an action set's full-speed ones) on a unicycle model of the
+drone (constant forward speed, the commanded yaw rate): every sequence of ``segments``
+actions, each held ``hold`` control steps, is flown on the layout's occupancy grid (obstacles
+grown by the drone's radius and ``margin_m``), and the first action of the best sequence is
+taken. Best is the one that stays clear longest, then the one that ends nearest the next
+waypoint along the real path (the geodesic distance field of :mod:`quaddqn.geodesic`).
 
 What it measures: a layout that this planner, which knows the whole map, cannot fly is a layout
 that no policy of the depth camera should be expected to fly either (the feasibility check of
@@ -49,7 +49,8 @@ class PlannerPolicy:
                 f"env: action_set: {who} flies yaw-rate actions, not {config.action_set!r}"
             )
         self.config = config
-        rates = np.radians(np.array(actions.values_deg))
+        self.choices = actions.full_speed  # the model flies at the constant forward speed
+        rates = np.radians(np.array(actions.values_deg))[self.choices]
         self.sequences = np.array(list(itertools.product(range(len(rates)), repeat=segments)))
         per_step = np.repeat(rates[self.sequences], hold, axis=1)  # (S, T) yaw rate a step
         self.dt = config.control_period_s
@@ -114,7 +115,7 @@ class PlannerPolicy:
             grid.resolution_m, world.fields[k], h, w, world.mover_table, float(time_s), self.dt,
             self.sim.params.radius_m + self.margin_m,
         )  # fmt: skip
-        return int(self.sequences[best, 0])
+        return int(self.choices[self.sequences[best, 0]])
 
     def scores_reference(self, world: _Map, k: int, xy, yaw: float, time_s: float) -> np.ndarray:
         """Every rollout's score ``(S,)`` in NumPy, all at once (the tests' reference for the

@@ -37,8 +37,9 @@ class StraightPolicy:
     """Always the command closest to zero: fly straight ahead."""
 
     def __init__(self, config: NavConfig) -> None:
-        values = np.abs(np.array(ACTION_SETS[config.action_set].values_deg))
-        self.action = int(np.argmin(values))
+        actions = ACTION_SETS[config.action_set]
+        full = actions.full_speed
+        self.action = int(full[np.argmin(np.abs(np.array(actions.values_deg)[full]))])
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         return np.full(len(obs["goal"]), self.action, dtype=np.int64)
@@ -66,7 +67,8 @@ class ReactivePolicy:
     ) -> None:
         self.config = config
         actions = ACTION_SETS[config.action_set]
-        self.values = np.radians(np.array(actions.values_deg))
+        self.choices = actions.full_speed  # it never slows down
+        self.values = np.radians(np.array(actions.values_deg))[self.choices]
         self.yaw_mode = actions.unit == "deg/s"
         self.safe_m, self.goal_bias, self.gain, self.band = safe_m, goal_bias, gain_per_s, band
         width = config.width
@@ -93,7 +95,8 @@ class ReactivePolicy:
         choice = np.where(free_enough.any(axis=1), nearest, freest)
         best = self.angles[choice]
         want = self.gain * best if self.yaw_mode else best
-        return np.argmin(np.abs(self.values[None, :] - want[:, None]), axis=1).astype(np.int64)
+        nearest = np.argmin(np.abs(self.values[None, :] - want[:, None]), axis=1)
+        return self.choices[nearest].astype(np.int64)
 
 
 def make_policy(name: str, config: NavConfig, rng: np.random.Generator):

@@ -88,12 +88,12 @@ class StepBuffers:
 
 
 @njit(cache=True)
-def _commands(actions, values, speed_m_s, altitude_m, state, setpoints, before):
+def _commands(actions, values, speeds_m_s, altitude_m, state, setpoints, before):
     for i in range(actions.shape[0]):
         if actions[i] < 0 or actions[i] >= values.shape[0]:
             return False
     for i in range(actions.shape[0]):
-        setpoints[i, 0] = speed_m_s
+        setpoints[i, 0] = speeds_m_s[actions[i]]
         setpoints[i, 1] = values[actions[i]]
         setpoints[i, 2] = altitude_m[i]
         before[i, 0], before[i, 1], before[i, 2] = state[i, 0], state[i, 1], state[i, 2]
@@ -103,16 +103,17 @@ def _commands(actions, values, speed_m_s, altitude_m, state, setpoints, before):
 def commands(
     actions: np.ndarray,
     values: np.ndarray,
-    speed_m_s: float,
+    speeds_m_s: np.ndarray,
     altitude_m: np.ndarray,
     state: np.ndarray,
     setpoints: np.ndarray,
     before: np.ndarray,
 ) -> bool:
-    """Setpoints (N, 3) of actions (N,) int64: forward speed ``speed_m_s``, the command
-    ``values[actions]`` (rad/s or rad) and ``altitude_m`` (N,); the positions of ``state``
-    into ``before`` (N, 3). False, with nothing written, if an action is out of range."""
-    return bool(_commands(actions, values, float(speed_m_s), altitude_m, state, setpoints, before))
+    """Setpoints (N, 3) of actions (N,) int64: forward speed ``speeds_m_s[actions]`` (m/s),
+    the command ``values[actions]`` (rad/s or rad) and ``altitude_m`` (N,); the positions of
+    ``state`` into ``before`` (N, 3). False, with nothing written, if an action is out of
+    range."""
+    return bool(_commands(actions, values, speeds_m_s, altitude_m, state, setpoints, before))
 
 
 # ------------------------------------------------------------------ bookkeeping

@@ -53,7 +53,7 @@ from quaddqn.checkpoint import (
     torch_rng_state,
 )
 from quaddqn.dqn import DQNLearner
-from quaddqn.env import NavVectorEnv
+from quaddqn.env import ACTION_SETS, NavVectorEnv
 from quaddqn.episodes import EpisodeStats
 from quaddqn.errors import QuaddqnError
 from quaddqn.memory import ReplayMemory, bytes_needed
@@ -164,7 +164,7 @@ class Trainer:
     def _init_from(self, path: Path) -> None:
         payload = load_checkpoint(path, required=("model", "config"))
         try:
-            self.learner.online.load_state_dict(payload["model"])
+            self.learner.online.load_state_dict(self._fitted_head(path, payload))
         except (RuntimeError, KeyError, TypeError, AttributeError, ValueError) as exc:
             raise QuaddqnError(
                 f"{path}: model: does not fit this network ({first_line(exc)})"
@@ -174,6 +174,29 @@ class Trainer:
         self.learner.sync_target(1.0)
         self.learner.reset_average()
         logger.info("initialised the network from %s", path)
+
+    def _fitted_head(self, path: Path, payload: dict) -> dict:
+        """The start network's weights, its output layer's rows handed on to this run's actions
+        when it was trained on another action set of the same mode (each action starts from
+        the Q-values of the same command: ``ActionSet.init_map``)."""
+        model = payload["model"]
+        env = payload["config"].get("env", {}) if isinstance(payload["config"], dict) else {}
+        theirs, ours = env.get("action_set", self.config.env.action_set), self.config.env.action_set
+        if theirs == ours:
+            return model
+        if (
+            theirs not in ACTION_SETS
+            or (rows := ACTION_SETS[ours].init_map(ACTION_SETS[theirs])) is None
+        ):
+            raise QuaddqnError(
+                f"{path}: config: env.action_set {theirs!r} does not hand on to {ours!r}"
+            )
+        fitted = dict(model)
+        for key in ("head.weight", "head.bias"):
+            if key in fitted:
+                fitted[key] = fitted[key][rows].clone()
+        logger.info("handed the %s network's Q-values on to the %s actions", theirs, ours)
+        return fitted
 
     def start(self) -> None:
         """Begin a fresh run: reset the drones and record their first observations."""

@@ -291,3 +291,41 @@ def test_observation_goal_and_info_match_the_numpy_references():
         for i in np.flatnonzero(terminated | truncated):
             sim.reset_drone(int(i))
             np.testing.assert_array_equal(sim.observation()["goal"], sim.goal_vectors(sim.world))
+
+
+def test_yaw5_slow_flies_yaw5_at_full_speed_and_halves_the_speed_after():
+    """Its first five actions are yaw5's, bit for bit; the last five settle at half the
+    forward speed (the flight controller tracks the new setpoint)."""
+    actions = np.random.default_rng(3).integers(0, 5, 40)
+    fast = _rollout(QuadNavEnv(zone="A"), 11, 40, actions)
+    same = _rollout(QuadNavEnv(zone="A", action_set="yaw5_slow"), 11, 40, actions)
+    np.testing.assert_array_equal(fast[0], same[0])
+    np.testing.assert_array_equal(fast[1], same[1])
+    config = NavConfig(zone="A", action_set="yaw5_slow", controller_noise=False)
+    venv = NavVectorEnv(2, config)
+    venv.reset(seed=0)
+    for _ in range(25):  # 5 s: straight ahead, at full speed and at half of it
+        venv.step(np.array([2, 7]))
+    speed = np.linalg.norm(venv.sim.state[:, 3:5], axis=1)
+    np.testing.assert_allclose(speed, [2.0, 1.0], atol=0.03)
+    assert ACTION_SETS["yaw5_slow"].labels()[7] == "+0 deg/s at 0.5x speed"
+
+
+@pytest.mark.parametrize("policy", ["straight", "reactive", "planner"])
+def test_the_baselines_fly_yaw5_slow_at_full_speed_as_they_fly_yaw5(policy):
+    rows = {}
+    for action_set in ("yaw5", "yaw5_slow"):
+        config = NavConfig(arena="fields", zone="pillars", action_set=action_set)
+        act = make_policy(policy, config, np.random.default_rng(0))
+        rows[action_set] = run_episodes(config, act, 2, seed=4, num_envs=2)
+    assert [r["return"] for r in rows["yaw5"]] == [r["return"] for r in rows["yaw5_slow"]]
+
+
+def test_an_action_set_hands_its_q_values_on_by_command():
+    sets = ACTION_SETS
+    assert sets["yaw5_slow"].init_map(sets["yaw5"]) == [0, 1, 2, 3, 4] * 2
+    assert sets["yaw5"].init_map(sets["yaw5_slow"]) == [0, 1, 2, 3, 4]  # the full-speed ones
+    assert sets["yaw5"].init_map(sets["paper_yaw5"]) is None  # other rates
+    assert sets["roll3"].init_map(sets["yaw5"]) is None  # another mode
+    assert sets["yaw5_slow"].full_speed.tolist() == [0, 1, 2, 3, 4]
+    assert sets["yaw5"].speed_scales.tolist() == [1.0] * 5

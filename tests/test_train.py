@@ -568,3 +568,38 @@ def test_a_prioritized_replay_refuses_zone_shares_in_one_line():
     with pytest.raises(QuaddqnError) as info:
         TrainConfig.from_dict(both, source="my.toml")
     assert str(info.value).startswith("my.toml: dqn.priority_alpha: must be 0 with balance_zones")
+
+
+def test_init_hands_the_q_values_on_to_another_action_set_of_the_same_mode(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text(
+        "[env]\nmax_steps = 20\n[dqn]\nbuffer_size = 500\nlearning_starts = 16\n"
+        "batch_size = 8\nhidden = 32\nprecision = 'fp32'\n[run]\nnum_envs = 2\n"
+    )
+    runner = CliRunner()
+
+    def train(run, steps, *more):
+        args = ["train", "--zone", "A", "--steps", str(steps), "--config", str(config)]
+        return runner.invoke(main, [*args, *more, "--run-dir", str(tmp_path / run), "--quiet"])
+
+    result = train("yaw5", 40)
+    assert result.exit_code == 0, result.output
+    start = tmp_path / "yaw5" / "latest.pt"
+    slow = tmp_path / "slow.toml"
+    slow.write_text("[env]\naction_set = 'yaw5_slow'\n")
+    result = train("slow", 4, "--config", str(slow), "--init", str(start))
+    assert result.exit_code == 0, result.output
+    pretrained = load_checkpoint(start)["model"]
+    started = load_checkpoint(tmp_path / "slow" / "latest.pt")["model"]
+    # Each yaw rate at half speed starts from the full-speed one's row; the rest is as it was.
+    for key in ("head.weight", "head.bias"):
+        assert started[key].shape[0] == 10
+        torch.testing.assert_close(started[key], pretrained[key][[0, 1, 2, 3, 4] * 2])
+    for key in pretrained.keys() - {"head.weight", "head.bias"}:
+        torch.testing.assert_close(pretrained[key], started[key], rtol=0, atol=0)
+    roll = tmp_path / "roll.toml"
+    roll.write_text("[env]\naction_set = 'roll3'\n")
+    result = train("roll", 4, "--config", str(roll), "--init", str(start))
+    assert result.exit_code == 2
+    assert str(start) in result.output and "env.action_set" in result.output
+    assert "Traceback" not in result.output

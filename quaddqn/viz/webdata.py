@@ -122,7 +122,7 @@ def action_labels(action_set: str) -> list[str] | None:
     actions = ACTION_SETS.get(action_set)
     if actions is None:
         return None
-    return [f"{v:+g} {actions.unit}" for v in actions.values_deg]
+    return actions.labels()
 
 
 def episode_doc(recording: Recording, labels: list[str] | None = None) -> dict:
