@@ -269,6 +269,33 @@ def test_each_phase_starts_from_the_network_the_last_one_picked(tmp_path):
     assert config.dqn.eps_start == INIT_EPS_START and config.env.zone == "B"
 
 
+def test_a_phase_on_another_action_set_starts_from_the_last_phase_s_q_values(tmp_path):
+    # The second phase flies yaw5_slow and learns nothing: its network is the one handed on,
+    # each yaw rate's output row given to both of its speeds.
+    curriculum = Curriculum(
+        dqn={"learning_starts": 64},
+        phases=(
+            Phase(name="first", zone="A", steps=160),
+            Phase(
+                name="second",
+                zone="B",
+                steps=80,
+                env={"action_set": "yaw5_slow"},
+                dqn={"learning_starts": 10_000},
+            ),
+        ),
+    )
+    assert not _create(tmp_path / "run", curriculum).run(progress=False)["interrupted"]
+    run = tmp_path / "run"
+    handed = load_checkpoint(run / "1-first" / "best.pt")["model"]
+    kept = load_checkpoint(run / "2-second" / "latest.pt")["model"]
+    for key in handed:
+        rows = [0, 1, 2, 3, 4] * 2 if key.startswith("head.") else slice(None)
+        torch.testing.assert_close(handed[key][rows], kept[key], rtol=0, atol=0)
+    result = CliRunner().invoke(main, ["eval", str(run), "--episodes", "2"])
+    assert result.exit_code == 0, result.output
+
+
 def test_a_curriculum_interrupted_mid_phase_resumes_to_the_same_networks(tmp_path, monkeypatch):
     straight = _create(tmp_path / "straight", _tiny_curriculum())
     straight.run(progress=False, echo=lambda _: None)

@@ -48,6 +48,20 @@ def test_the_blocks_once_curriculum_is_the_built_in_one_but_its_zone_list():
     assert replace(once.phases[-1], zone=mixed.zone) == mixed
 
 
+def test_the_slow_curriculum_is_the_built_in_one_but_its_mixed_phase():
+    general = builtin(builtin_dir() / "wobbles.toml", "general")
+    data = load_config_file(CONFIGS / "general_slow.toml")["curriculum"]
+    slow = parse(data, "general_slow.toml")
+    mixed, changed = general.phases[-1], slow.phases[-1]
+    assert replace(slow, description="", phases=slow.phases[:-1]) == replace(
+        general, description="", phases=general.phases[:-1]
+    )
+    assert changed.zone == mixed.zone.replace(",D,D,", ",fields:rooms,D,D,")
+    assert changed.env == {**mixed.env, "action_set": "yaw5_slow"}
+    assert changed.dqn == {**mixed.dqn, "lr_end": 0.00001, "lr_decay_steps": 60_000}
+    assert replace(changed, zone=mixed.zone, env=mixed.env, dqn=mixed.dqn) == mixed
+
+
 def test_the_mixed_phase_config_is_the_built_in_curriculum_s_last_phase():
     """configs/general_mixed.toml, beside experiments/starts/, is the mixed phase as the
     built-in general curriculum plans it for a one-thread trial."""
