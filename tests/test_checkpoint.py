@@ -178,9 +178,10 @@ def test_the_shipped_checkpoint_evaluates_on_a_fresh_clone():
     assert len(rows) == 2 and all(r["length"] > 0 for r in rows)
 
 
-def test_the_shipped_generalist_flies_a_family_it_never_trained_on():
+def test_the_shipped_generalist_flies_a_density_it_never_trained_on():
     """checkpoints/general-seed0.pt: the general curriculum's network, its 120-degree camera
-    in its config, flies held-out rooms layouts as it is."""
+    and its action set (it can slow down) in its config, flies held-out dense pillar fields
+    as it is."""
     from pathlib import Path
 
     from quaddqn.agent import load_policy
@@ -188,8 +189,9 @@ def test_the_shipped_generalist_flies_a_family_it_never_trained_on():
 
     shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "general-seed0.pt"
     assert shipped.stat().st_size < 8 * 1024**2
-    config, act = load_policy(shipped, arena="fields", zone="rooms")
-    assert (config.arena, config.zone, config.hfov_deg) == ("fields", "rooms", 120.0)
+    config, act = load_policy(shipped, arena="fields", zone="pillars-dense")
+    assert (config.arena, config.zone, config.hfov_deg) == ("fields", "pillars-dense", 120.0)
+    assert config.action_set == "yaw5_slow"
     rows = run_episodes(config, act, 2, seed=0, num_envs=2)
     assert len(rows) == 2 and all(r["length"] > 0 for r in rows)
 

@@ -63,17 +63,23 @@ def test_the_built_in_curricula():
     assert [p.zone for p in blocks.phases] == ["avoid", "goals"]
 
 
-def test_the_generality_curriculum_keeps_the_rooms_family_out():
+def test_the_generality_curriculum_keeps_the_dense_families_out():
     from quaddqn.arena import resolve_zones
 
     general = _wobbles("general")
     assert [p.name for p in general.phases] == ["AB", "D", "walls", "general"]
     assert general.phases[:2] == _wobbles("D").phases  # the protocol, then generality
     trained = {label for p in general.phases for label, _ in resolve_zones("wobbles", p.zone)}
-    assert "fields:rooms" not in trained and {"fields:pillars", "D", "blocks:goals"} <= trained
+    families = {"pillars", "slalom", "streets", "mix", "rooms"}
+    assert {label for label in trained if label.startswith("fields:")} == {
+        f"fields:{f}" for f in families
+    }  # the dense pillars and mix held out
+    assert {"A", "B", "D", "blocks:goals"} <= trained
     walls, mixed = general.phases[2:]
     assert walls.zone == "fields:slalom" and walls.steps < mixed.steps  # walls with gaps first
-    assert walls.env == mixed.env == {"augment_mirror": True}
+    assert walls.env == {"augment_mirror": True}
+    assert mixed.env == {"augment_mirror": True, "action_set": "yaw5_slow"}  # it can slow down
+    assert mixed.dqn["lr_end"] < mixed.dqn.get("lr", 1e-4)  # the rate annealed
     assert general.env == {**_wobbles("D").env, "hfov_deg": 120.0}  # a wider camera throughout
     assert general.dqn == {**_wobbles("D").dqn, "priority_alpha": 0.6}  # prioritized replay
 

@@ -35,41 +35,50 @@ def test_every_config_is_a_valid_layer(name):
     layered(name)
 
 
-def test_the_blocks_once_curriculum_is_the_built_in_one_but_its_zone_list():
+def _curriculum_file(name: str):
+    return parse(load_config_file(CONFIGS / f"{name}.toml")["curriculum"], f"{name}.toml")
+
+
+def test_the_yaw5_curriculum_is_the_built_in_one_but_its_mixed_phase():
     general = builtin(builtin_dir() / "wobbles.toml", "general")
-    data = load_config_file(CONFIGS / "general_blocks1.toml")["curriculum"]
-    once = parse(data, "general_blocks1.toml")
-    mixed = general.phases[-1]
+    yaw5 = _curriculum_file("general_yaw5")
+    mixed, before = general.phases[-1], yaw5.phases[-1]
+    assert replace(yaw5, description="", phases=yaw5.phases[:-1]) == replace(
+        general, description="", phases=general.phases[:-1]
+    )
+    assert before.zone == mixed.zone.replace(",fields:rooms,", ",")
+    assert mixed.env == {**before.env, "action_set": "yaw5_slow"}
+    assert mixed.dqn == {**before.dqn, "lr_end": 0.00001, "lr_decay_steps": 60_000}
+    assert replace(before, zone=mixed.zone, env=mixed.env, dqn=mixed.dqn) == mixed
+
+
+def test_the_blocks_once_curriculum_is_the_yaw5_one_but_its_zone_list():
+    yaw5 = _curriculum_file("general_yaw5")
+    once = _curriculum_file("general_blocks1")
+    mixed = yaw5.phases[-1]
     assert mixed.zone.endswith(",blocks:goals,blocks:goals")
     assert once.phases[-1].zone == mixed.zone.removesuffix(",blocks:goals")
     assert replace(once, description="", phases=once.phases[:-1]) == replace(
-        general, description="", phases=general.phases[:-1]
+        yaw5, description="", phases=yaw5.phases[:-1]
     )
     assert replace(once.phases[-1], zone=mixed.zone) == mixed
 
 
-def test_the_slow_curriculum_is_the_built_in_one_but_its_mixed_phase():
-    general = builtin(builtin_dir() / "wobbles.toml", "general")
-    data = load_config_file(CONFIGS / "general_slow.toml")["curriculum"]
-    slow = parse(data, "general_slow.toml")
-    mixed, changed = general.phases[-1], slow.phases[-1]
-    assert replace(slow, description="", phases=slow.phases[:-1]) == replace(
-        general, description="", phases=general.phases[:-1]
-    )
-    assert changed.zone == mixed.zone.replace(",D,D,", ",fields:rooms,D,D,")
-    assert changed.env == {**mixed.env, "action_set": "yaw5_slow"}
-    assert changed.dqn == {**mixed.dqn, "lr_end": 0.00001, "lr_decay_steps": 60_000}
-    assert replace(changed, zone=mixed.zone, env=mixed.env, dqn=mixed.dqn) == mixed
-
-
-def test_the_mixed_phase_config_is_the_built_in_curriculum_s_last_phase():
+@pytest.mark.parametrize(
+    ("config", "curriculum"),
+    [("general_mixed", None), ("general_mixed_yaw5", "general_yaw5")],
+)
+def test_the_mixed_phase_configs_are_their_curriculum_s_last_phase(config, curriculum):
     """configs/general_mixed.toml, beside experiments/starts/, is the mixed phase as the
-    built-in general curriculum plans it for a one-thread trial."""
+    built-in general curriculum plans it for a one-thread trial; general_mixed_yaw5.toml the
+    same of general_yaw5.toml's."""
     general = builtin(builtin_dir() / "wobbles.toml", "general")
+    if curriculum is not None:
+        general = _curriculum_file(curriculum)
     planned = TrainConfig.layered(
         [("planned", plan(general, [], {"run": {"threads": 1}})[-1].config)]
     )
-    assert layered("general_mixed").to_dict() == planned.to_dict()
+    assert layered(config).to_dict() == planned.to_dict()
     starts = sorted(p.name for p in (EXPERIMENTS / "starts").glob("*.pt"))
     assert starts == [f"general-walls-seed{s}.pt" for s in range(3)]
 
