@@ -72,8 +72,9 @@ def test_the_mixed_phase_configs_are_their_curriculum_s_last_phase(config, curri
     """configs/general_mixed.toml, beside experiments/starts/, is the mixed phase as the
     built-in general curriculum plans it for a one-thread trial; general_mixed_yaw5.toml the
     same of general_yaw5.toml's."""
-    general = builtin(builtin_dir() / "wobbles.toml", "general")
-    if curriculum is not None:
+    if curriculum is None:
+        general = builtin(builtin_dir() / "wobbles.toml", "general")
+    else:
         general = _curriculum_file(curriculum)
     planned = TrainConfig.layered(
         [("planned", plan(general, [], {"run": {"threads": 1}})[-1].config)]
